@@ -1,0 +1,41 @@
+# Two commands set everything up on a machine with only python3: `make repro` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+# The CPU wheel of torch lies on disk on our machines; an unpinned torch would pull a CUDA build.
+TORCH_SPEC ?= torch==2.13.0
+
+export MLFLOW_TRACKING_URI ?= sqlite:///mlflow.db
+export DEFONET_ACCELERATOR ?= cpu
+
+.PHONY: install test lint repro ui clean bench
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q "$(TORCH_SPEC)"
+	$(BIN)/python -m pip install -q -e ".[dev,export]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests $(wildcard benchmarks)
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+repro: $(STAMP)
+	$(BIN)/dvc repro
+
+ui: $(STAMP)
+	$(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --host 127.0.0.1 --port 5000
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

@@ -1,0 +1,82 @@
+"""The voxel grid every part of defonet agrees on.
+
+Axes: x along the span (or the first horizontal axis), y across, z up. Arrays are indexed
+`[ix, iy, iz]`. Voxel `(i, j, k)` covers `origin_m + (i, j, k) * pitch_m` to
+`origin_m + (i + 1, j + 1, k + 1) * pitch_m`; its centre sits half a pitch inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from defonet.errors import UserError
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    resolution: int
+    origin_m: tuple[float, float, float]
+    pitch_m: float
+
+    def __post_init__(self) -> None:
+        if int(self.resolution) != self.resolution or self.resolution < 2:
+            raise UserError(f"grid.resolution must be an integer >= 2, got {self.resolution!r}")
+        if not self.pitch_m > 0:
+            raise UserError(f"grid.pitch_m must be positive, got {self.pitch_m!r}")
+        if len(self.origin_m) != 3:
+            raise UserError(f"grid.origin_m must have 3 values, got {self.origin_m!r}")
+        object.__setattr__(self, "resolution", int(self.resolution))
+        object.__setattr__(self, "origin_m", tuple(float(v) for v in self.origin_m))
+        object.__setattr__(self, "pitch_m", float(self.pitch_m))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.resolution,) * 3
+
+    @property
+    def extent_m(self) -> float:
+        return self.resolution * self.pitch_m
+
+    @property
+    def upper_m(self) -> np.ndarray:
+        return np.asarray(self.origin_m) + self.extent_m
+
+    def centres_m(self, axis: int) -> np.ndarray:
+        """Voxel-centre coordinates along one axis (metres)."""
+        return self.origin_m[axis] + (np.arange(self.resolution) + 0.5) * self.pitch_m
+
+    def to_voxel(self, points_m: np.ndarray) -> np.ndarray:
+        """Continuous voxel coordinates: voxel i spans [i, i + 1)."""
+        return (np.asarray(points_m, dtype=float) - np.asarray(self.origin_m)) / self.pitch_m
+
+    def to_metres(self, voxel_coords: np.ndarray) -> np.ndarray:
+        return np.asarray(self.origin_m) + np.asarray(voxel_coords, dtype=float) * self.pitch_m
+
+    def contains(self, lower_m, upper_m) -> bool:
+        """Whether the axis-aligned box [lower_m, upper_m] lies inside the grid."""
+        lo = np.asarray(lower_m, dtype=float)
+        hi = np.asarray(upper_m, dtype=float)
+        return bool(np.all(lo >= np.asarray(self.origin_m)) and np.all(hi <= self.upper_m))
+
+    def to_dict(self) -> dict:
+        return {"resolution": self.resolution, "origin_m": list(self.origin_m), "pitch_m": self.pitch_m}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> GridSpec:
+        try:
+            return cls(int(data["resolution"]), tuple(data["origin_m"]), float(data["pitch_m"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"grid spec is malformed: {exc!r}") from None
+
+    @classmethod
+    def enclosing(cls, lower_m, upper_m, resolution: int, margin_voxels: float = 2.0) -> GridSpec:
+        """A cubic grid centred on a box, with `margin_voxels` of free space on its longest side."""
+        lo = np.asarray(lower_m, dtype=float)
+        hi = np.asarray(upper_m, dtype=float)
+        longest = float(np.max(hi - lo))
+        pitch = longest / (resolution - 2 * margin_voxels)
+        centre = (lo + hi) / 2
+        origin = centre - pitch * resolution / 2
+        return cls(resolution, tuple(origin), pitch)

@@ -1,0 +1,67 @@
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import defonet
+from defonet.errors import UserError, run_guarded
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_version_is_exposed_and_matches_installed_metadata():
+    from importlib.metadata import version
+
+    assert re.fullmatch(r"\d+\.\d+\.\d+", defonet.__version__)
+    assert version("defonet") == defonet.__version__
+
+
+def test_cli_reports_version():
+    out = subprocess.run([sys.executable, "-m", "defonet.cli", "--version"], capture_output=True, text=True)
+    assert out.returncode == 0
+    assert out.stdout.strip() == f"defonet {defonet.__version__}"
+
+
+def test_cli_without_command_fails_with_usage():
+    out = subprocess.run([sys.executable, "-m", "defonet.cli"], capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "usage" in out.stderr.lower()
+
+
+def test_user_errors_become_one_line_and_exit_code_2(capsys):
+    def broken():
+        raise UserError("material 'unobtainium' is unknown;\n known: steel")
+
+    with pytest.raises(SystemExit) as info:
+        run_guarded(broken, program="prog")
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("prog: error: material 'unobtainium' is unknown; known: steel")
+
+
+def test_product_never_refers_to_shared_folder():
+    offenders = []
+    for folder in ("src", "conf", "tests", "benchmarks"):
+        for path in (ROOT / folder).rglob("*"):
+            if path.is_file() and path.suffix in {".py", ".yaml", ".yml", ".md", ".toml"}:
+                if "../shared" in path.read_text(errors="ignore") and path.name != "test_package.py":
+                    offenders.append(str(path))
+    assert not offenders
+
+
+def test_layers_import_one_way():
+    """physics → geometry → data → models → evaluation/planning: nothing imports from above."""
+    order = ["physics", "geometry", "data", "models", "evaluation", "planning"]
+    rank = {name: i for i, name in enumerate(order)}
+    rank["planning"] = rank["evaluation"]  # siblings at the top
+    pattern = re.compile(r"^\s*(?:from|import)\s+defonet\.(\w+)", re.MULTILINE)
+    violations = []
+    for layer in order:
+        for path in (ROOT / "src" / "defonet" / layer).rglob("*.py"):
+            for target in pattern.findall(path.read_text()):
+                if target in rank and rank[target] > rank[layer]:
+                    violations.append(f"{path.relative_to(ROOT)} imports defonet.{target}")
+    assert not violations, violations
