@@ -1,0 +1,280 @@
+"""Depth images: synthetic rendering, Kinect-like noise, loading real images, back-projection.
+
+One code path for synthetic and real depth (DESIGN §4): a depth image in metres (NaN = no
+measurement) plus a `PinholeCamera` → world points → points inside a region of interest → a
+partial occupancy grid on the dataset's `GridSpec`. `partial_view_occupancy` renders a mesh and
+then takes exactly the path a robot's depth image takes (`depth_to_occupancy`).
+
+Synthetic views are rendered at the camera's own resolution; the dataset's views use a Kinect
+subsampled 4× to 160 × 120 (the paper subsamples the depth image too), which keeps rendering at
+a few milliseconds per view.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from defonet.errors import UserError
+from defonet.geometry.camera import PinholeCamera
+from defonet.geometry.grid import GridSpec
+from defonet.geometry.voxelize import rasterize_triangles
+
+#: Points are pushed this fraction of a voxel along their ray, away from the camera: a surface
+#: seen exactly on a voxel boundary then lands in the voxel behind it, which holds the body.
+SURFACE_NUDGE_VOXELS = 1e-3
+#: Triangles closer than this to the camera plane are not rendered (no near-plane clipping).
+NEAR_PLANE_M = 1e-3
+#: Default valid range of a loaded depth image (Kinect v1 reports ~0.4–8 m).
+MIN_RANGE_M = 0.05
+MAX_RANGE_M = 10.0
+
+
+# ---------------------------------------------------------------------------------- rendering
+def render_depth(mesh, camera: PinholeCamera) -> np.ndarray:
+    """Z-depth (metres, float32 (H, W)) of the nearest surface per pixel; NaN where no hit.
+
+    A z-buffer rasteriser: each triangle is projected and covers the pixel centres inside it
+    (shared edges go to exactly one triangle); depth is interpolated perspective-correctly
+    (1/z is linear in the image), which is exact for planar triangles.
+    """
+    vertices_cam = camera.to_camera(np.asarray(mesh.vertices, dtype=float))
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    in_front = np.all(vertices_cam[faces][:, :, 2] > NEAR_PLANE_M, axis=1)
+    faces = faces[in_front]
+    depth = np.full(camera.width_px * camera.height_px, np.inf)
+    if len(faces):
+        safe_z = np.where(vertices_cam[:, 2] > NEAR_PLANE_M, vertices_cam[:, 2], 1.0)
+        pixels = camera.project(np.column_stack([vertices_cam[:, :2], safe_z]))
+        hits = rasterize_triangles(pixels[faces], camera.width_px, camera.height_px)
+        inverse_z = np.einsum("mk,mk->m", hits.weights, 1.0 / safe_z[faces[hits.triangle]])
+        np.minimum.at(depth, hits.j * camera.width_px + hits.i, 1.0 / inverse_z)
+    depth[~np.isfinite(depth)] = np.nan
+    return depth.reshape(camera.height_px, camera.width_px).astype(np.float32)
+
+
+# -------------------------------------------------------------------------------------- noise
+@dataclass
+class KinectNoise:
+    """Kinect-v1-like depth noise, reproducible from `seed`.
+
+    Axial noise: Gaussian with σ(z) = base_sigma_m + quadratic_sigma_per_m · z², the quadratic
+    growth measured by Khoshelham & Elberink, "Accuracy and resolution of Kinect depth data for
+    indoor mapping applications", Sensors 12(2):1437–1454, 2012 (σ ≈ 1.43 mm at 1 m, ~4 cm at
+    5 m, i.e. 1.43e-3 · z²). Dropout: each valid pixel is lost (NaN) with `dropout_probability`.
+    Depth is quantised to `quantisation_m` (the 16-bit PNG's 1 mm) when positive.
+    `apply` draws from one generator seeded once, so a sequence of calls is reproducible.
+    """
+
+    seed: int = 0
+    quadratic_sigma_per_m: float = 1.43e-3
+    base_sigma_m: float = 0.0
+    dropout_probability: float = 0.0
+    quantisation_m: float = 0.0
+    _rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dropout_probability < 1.0:
+            raise UserError(
+                f"noise.dropout_probability must be in [0, 1), got {self.dropout_probability!r}"
+            )
+        if self.quadratic_sigma_per_m < 0 or self.base_sigma_m < 0 or self.quantisation_m < 0:
+            raise UserError("noise sigmas and quantisation must be non-negative")
+        self._rng = np.random.default_rng(self.seed)
+
+    def sigma_m(self, depth_m: np.ndarray) -> np.ndarray:
+        return self.base_sigma_m + self.quadratic_sigma_per_m * np.square(depth_m)
+
+    def apply(self, depth_m: np.ndarray) -> np.ndarray:
+        depth = np.asarray(depth_m, dtype=np.float64)
+        valid = np.isfinite(depth)
+        noisy = depth + self._rng.standard_normal(depth.shape) * self.sigma_m(
+            np.where(valid, depth, 0.0)
+        )
+        if self.quantisation_m > 0:
+            noisy = np.round(noisy / self.quantisation_m) * self.quantisation_m
+        dropped = self._rng.random(depth.shape) < self.dropout_probability
+        noisy[~valid | dropped | (noisy <= 0)] = np.nan
+        return noisy.astype(np.float32)
+
+
+# -------------------------------------------------------------------------------- file I/O
+def load_depth_image(
+    path: str | Path,
+    camera: PinholeCamera | None = None,
+    min_range_m: float = MIN_RANGE_M,
+    max_range_m: float = MAX_RANGE_M,
+) -> np.ndarray:
+    """A depth image as float32 metres (H, W), invalid pixels NaN.
+
+    `.png`: 16-bit grayscale in millimetres (0 = no measurement); `.npy`: float metres.
+    Pixels that are 0, NaN/inf or outside [min_range_m, max_range_m] become NaN. A size other
+    than `camera`'s, an 8-bit/colour PNG, a non-float .npy or an all-invalid image is a UserError.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"depth image not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        depth = _read_png_mm(path).astype(np.float64) / 1000.0
+    elif suffix == ".npy":
+        depth = _read_npy_m(path)
+    else:
+        raise UserError(
+            f"depth image {path}: unsupported extension {suffix!r} (use .png in mm or .npy in m)"
+        )
+    if camera is not None and depth.shape != (camera.height_px, camera.width_px):
+        raise UserError(
+            f"depth image {path} is {depth.shape[1]}x{depth.shape[0]} px, the camera is "
+            f"{camera.width_px}x{camera.height_px} px"
+        )
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0) & (depth >= min_range_m) & (depth <= max_range_m)
+    if not valid.any():
+        raise UserError(
+            f"depth image {path} has no valid pixel in [{min_range_m}, {max_range_m}] m"
+        )
+    return np.where(valid, depth, np.nan).astype(np.float32)
+
+
+def _read_png_mm(path: Path) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            mode = image.mode
+            pixels = np.asarray(image)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise UserError(f"depth image {path} is not a readable PNG: {exc}") from None
+    if mode.startswith("I;16") and pixels.ndim == 2:
+        return pixels.astype(np.uint16)
+    if mode == "I" and pixels.ndim == 2 and pixels.min() >= 0 and pixels.max() <= 65535:
+        return pixels.astype(np.uint16)
+    raise UserError(
+        f"depth image {path} is a {mode!r} PNG; expected 16-bit grayscale in millimetres"
+    )
+
+
+def _read_npy_m(path: Path) -> np.ndarray:
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise UserError(f"depth image {path} is not a readable .npy: {exc}") from None
+    if depth.ndim != 2:
+        raise UserError(f"depth image {path} must be 2-D (H, W), got shape {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise UserError(f"depth image {path} must hold float metres, got dtype {depth.dtype}")
+    return depth.astype(np.float64)
+
+
+def save_depth_png(path: str | Path, depth_m: np.ndarray) -> Path:
+    """Write a depth image as a 16-bit PNG in millimetres (NaN → 0), atomically."""
+    from PIL import Image
+
+    path = Path(path)
+    depth = np.asarray(depth_m, dtype=np.float64)
+    if depth.ndim != 2:
+        raise UserError(f"depth image must be 2-D, got shape {depth.shape}")
+    millimetres = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0)
+    if millimetres.min() < 0 or millimetres.max() > 65535:
+        raise UserError("depth values must lie in [0, 65.535] m to fit a 16-bit PNG in mm")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    Image.fromarray(millimetres.astype(np.uint16)).save(staging, format="PNG")
+    os.replace(staging, path)
+    return path
+
+
+# ------------------------------------------------------------------------ points and grids
+def pixel_rays_cam(camera: PinholeCamera) -> np.ndarray:
+    """Per pixel (H, W, 3), the camera-frame ray scaled to unit z."""
+    u, v = np.meshgrid(np.arange(camera.width_px), np.arange(camera.height_px))
+    return np.stack(
+        [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones(u.shape)], axis=-1
+    )
+
+
+def backproject(
+    depth_m: np.ndarray, camera: PinholeCamera, depth_offset_m: float = 0.0
+) -> np.ndarray:
+    """World points (N, 3) of the valid pixels of a z-depth image (row-major pixel order).
+
+    `depth_offset_m` moves every point along its ray (positive = away from the camera).
+    """
+    depth = np.asarray(depth_m, dtype=np.float64)
+    if depth.shape != (camera.height_px, camera.width_px):
+        raise UserError(
+            f"depth image is {depth.shape[-1] if depth.ndim else '?'}x"
+            f"{depth.shape[0] if depth.ndim else '?'} px, the camera is "
+            f"{camera.width_px}x{camera.height_px} px"
+        )
+    valid = np.isfinite(depth) & (depth > 0)
+    rays = pixel_rays_cam(camera)[valid]
+    z = depth[valid]
+    if depth_offset_m:
+        z = z + depth_offset_m / np.linalg.norm(rays, axis=1)
+    return camera.to_world(rays * z[:, None])
+
+
+def points_to_occupancy(
+    points_m: np.ndarray, grid: GridSpec, roi_lower_m=None, roi_upper_m=None
+) -> np.ndarray:
+    """Bool grid marking the voxels that hold at least one point inside the ROI box.
+
+    The ROI (world coordinates, both corners or neither) segments the body from its
+    surroundings, as the paper assumes; points outside the grid are ignored. No point left →
+    UserError (an empty ROI is a mistake, not an empty body).
+    """
+    points = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    keep = np.ones(len(points), dtype=bool)
+    if (roi_lower_m is None) != (roi_upper_m is None):
+        raise UserError("roi needs both lower and upper corners")
+    if roi_lower_m is not None:
+        lower = np.asarray(roi_lower_m, dtype=float)
+        upper = np.asarray(roi_upper_m, dtype=float)
+        if lower.shape != (3,) or upper.shape != (3,) or np.any(lower >= upper):
+            raise UserError(
+                f"roi must be two 3-D corners with lower < upper, got {lower} and {upper}"
+            )
+        keep &= np.all((points >= lower) & (points <= upper), axis=1)
+        if not keep.any():
+            raise UserError(
+                f"no depth point lies inside the roi {lower.tolist()}–{upper.tolist()} m "
+                f"({len(points)} points in total)"
+            )
+    index = np.floor(grid.to_voxel(points[keep])).astype(np.int64)
+    inside = np.all((index >= 0) & (index < grid.resolution), axis=1)
+    if not inside.any():
+        raise UserError(
+            f"no depth point lies inside the voxel grid ({len(points)} points in total)"
+        )
+    occupancy = np.zeros(grid.shape, dtype=bool)
+    index = index[inside]
+    occupancy[index[:, 0], index[:, 1], index[:, 2]] = True
+    return occupancy
+
+
+def depth_to_occupancy(
+    depth_m: np.ndarray, camera: PinholeCamera, grid: GridSpec, roi_lower_m=None, roi_upper_m=None
+) -> np.ndarray:
+    """A depth image (real or synthetic) → partial occupancy grid: THE input path of the model."""
+    points = backproject(depth_m, camera, depth_offset_m=SURFACE_NUDGE_VOXELS * grid.pitch_m)
+    return points_to_occupancy(points, grid, roi_lower_m, roi_upper_m)
+
+
+def partial_view_occupancy(
+    mesh,
+    camera: PinholeCamera,
+    grid: GridSpec,
+    noise: KinectNoise | None = None,
+    roi_lower_m=None,
+    roi_upper_m=None,
+) -> np.ndarray:
+    """Render `mesh` from `camera`, add `noise`, and voxelise it like a real depth image."""
+    depth = render_depth(mesh, camera)
+    if noise is not None:
+        depth = noise.apply(depth)
+    return depth_to_occupancy(depth, camera, grid, roi_lower_m, roi_upper_m)

@@ -1,0 +1,250 @@
+"""Grid readouts: the top-surface height of a body per (x, y) column, and the deflection.
+
+Deflection = undeformed top height − deformed top height (positive = sagging down), per column,
+over the *interior* columns: those where both grids hold the body in the column and in its four
+neighbours. A column at the body's rim is left out because its readout mixes in the side face
+(a TSDF centre 0.2 voxel inside an end face measures its distance to that face, and a rim
+voxel's fraction measures partial coverage in x, y rather than fill height).
+
+Three readouts of the top surface, in voxel units above the grid's bottom face (voxel k spans
+[k, k + 1), its centre is k + 0.5); `surface_heights_m` itself keeps every column:
+
+* ``"tsdf"``: the topmost zero crossing of the TSDF along z, extrapolated from the first
+  centre a above the surface and the one above it: top = c_a − d_a / (d_{a+1} − d_a) (exact
+  for a planar top face; the slope term is cos θ of a tilted face). Both centres are outside,
+  so they measure the top face: interpolating with the centre inside the body would be wrong
+  for a body thinner than ~2 voxels, whose inside centres are nearer the bottom face. A board
+  thinner than a voxel may hold no centre at all, so its TSDF never turns negative; then a is
+  the first centre above it among the topmost centre j with d_j < 0.5 and j + 1.
+* ``"fraction"``: the topmost voxel with a value above `occupied_threshold` (default 0.02),
+  read as filled from its bottom when the voxel below is occupied (top = k + f) and as centred
+  in the voxel otherwise (top = k + 0.5 + f / 2). Exact for a slab spanning a voxel boundary.
+* ``"binary"``: the top face of the topmost occupied voxel (quantised to whole voxels).
+
+`max_deflection_voxels_torch` computes the same numbers on batched torch tensors (for training
+validation); the tests hold the two implementations equal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from defonet.errors import UserError
+from defonet.geometry.grid import GridSpec
+
+KINDS = ("tsdf", "fraction", "binary")
+DEFAULT_THRESHOLD = {"fraction": 0.02, "binary": 0.5, "tsdf": 0.0}
+#: Bounds on the TSDF's change per voxel along z (1 for a horizontal surface, cos θ for a slope).
+SLOPE_LIMITS = (0.3, 1.0)
+#: A TSDF centre closer than this to a surface (voxels) marks a thin body between centres.
+THIN_BODY_DISTANCE_VOXELS = 0.5
+
+
+@dataclass
+class Deflection:
+    max_m: float  # largest deflection over the columns, metres (NaN if no common column)
+    max_voxels: float
+    x_m: float  # centre of the column where it occurs
+    y_m: float
+    profile_m: np.ndarray  # (R,) per x: the largest deflection across y (NaN where undefined)
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise UserError(f"readout kind must be one of {list(KINDS)}, got {kind!r}")
+
+
+def _topmost(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the topmost True along the last axis, and whether there is one."""
+    r = mask.shape[-1]
+    return r - 1 - np.argmax(mask[..., ::-1], axis=-1), mask.any(axis=-1)
+
+
+def _take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    return np.take_along_axis(values, index[..., None], axis=-1)[..., 0]
+
+
+def _tsdf_heights_vox(f: np.ndarray) -> np.ndarray:
+    r = f.shape[-1]
+    k, has_inside = _topmost(f <= 0)
+    j, has_near = _topmost(f < THIN_BODY_DISTANCE_VOXELS)
+    j1 = np.minimum(j + 1, r - 1)
+    from_j = j + 0.5 - _take(f, j)
+    from_j1 = np.where(j < r - 1, j1 + 0.5 - _take(f, j1), -np.inf)
+    thin_above = np.where(from_j1 > from_j, j1, j)
+    # The first centre above the surface: above the topmost inside centre, or the thin body's.
+    above = np.where(has_inside & (k >= j - 1), np.minimum(k + 1, r - 1), thin_above)
+    f_above = _take(f, above)
+    f_next = _take(f, np.minimum(above + 1, r - 1))
+    slope = np.where(
+        above < r - 1, np.clip(f_next - f_above, SLOPE_LIMITS[0], SLOPE_LIMITS[1]), 1.0
+    )
+    height = above + 0.5 - f_above / slope
+    return np.where(has_inside | has_near, height, np.nan)
+
+
+def _fraction_heights_vox(v: np.ndarray, threshold: float) -> np.ndarray:
+    occupied = v > threshold
+    k, has = _topmost(occupied)
+    f = np.clip(_take(v, k), 0.0, 1.0)
+    filled_below = (k > 0) & _take(occupied, np.maximum(k - 1, 0))
+    height = np.where(filled_below, k + f, k + 0.5 + f / 2)
+    return np.where(has, height, np.nan)
+
+
+def _binary_heights_vox(v: np.ndarray, threshold: float) -> np.ndarray:
+    k, has = _topmost(v > threshold)
+    return np.where(has, k + 1.0, np.nan)
+
+
+def surface_heights_voxels(
+    values: np.ndarray, kind: str, occupied_threshold: float | None = None
+) -> np.ndarray:
+    """Top-surface height per column in voxel units above the grid bottom, shape values[..., 0]."""
+    _check_kind(kind)
+    values = np.asarray(values, dtype=np.float64)
+    threshold = DEFAULT_THRESHOLD[kind] if occupied_threshold is None else occupied_threshold
+    if kind == "tsdf":
+        return _tsdf_heights_vox(values)
+    if kind == "fraction":
+        return _fraction_heights_vox(values, threshold)
+    return _binary_heights_vox(values, threshold)
+
+
+def surface_heights_m(
+    values: np.ndarray, grid: GridSpec, kind: str, occupied_threshold: float | None = None
+) -> np.ndarray:
+    """World z (metres) of the body's top surface per (x, y) column, NaN where it is empty."""
+    values = np.asarray(values)
+    if values.shape != grid.shape:
+        raise UserError(f"grid values have shape {values.shape}, the grid is {grid.shape}")
+    return (
+        grid.origin_m[2] + surface_heights_voxels(values, kind, occupied_threshold) * grid.pitch_m
+    )
+
+
+def interior_columns(defined: np.ndarray) -> np.ndarray:
+    """Columns defined together with their four neighbours (last two axes are x, y)."""
+    inner = defined.copy()
+    inner[..., 1:, :] &= defined[..., :-1, :]
+    inner[..., :-1, :] &= defined[..., 1:, :]
+    inner[..., :, 1:] &= defined[..., :, :-1]
+    inner[..., :, :-1] &= defined[..., :, 1:]
+    inner[..., 0, :] = inner[..., -1, :] = inner[..., :, 0] = inner[..., :, -1] = False
+    return inner
+
+
+def max_deflection(
+    undeformed: np.ndarray,
+    deformed: np.ndarray,
+    grid: GridSpec,
+    kind: str,
+    occupied_threshold: float | None = None,
+) -> Deflection:
+    """Largest (undeformed − deformed) top height over the interior columns of both grids."""
+    before = surface_heights_m(undeformed, grid, kind, occupied_threshold)
+    after = surface_heights_m(deformed, grid, kind, occupied_threshold)
+    sag = np.where(
+        interior_columns(np.isfinite(before) & np.isfinite(after)), before - after, np.nan
+    )
+    r = grid.resolution
+    with np.errstate(all="ignore"):
+        profile = np.where(
+            np.isnan(sag).all(axis=1),
+            np.nan,
+            np.nanmax(np.where(np.isnan(sag), -np.inf, sag), axis=1),
+        )
+    if np.isnan(sag).all():
+        return Deflection(float("nan"), float("nan"), float("nan"), float("nan"), profile)
+    ix, iy = np.unravel_index(np.nanargmax(sag), (r, r))
+    max_m = float(sag[ix, iy])
+    return Deflection(
+        max_m,
+        max_m / grid.pitch_m,
+        float(grid.centres_m(0)[ix]),
+        float(grid.centres_m(1)[iy]),
+        profile,
+    )
+
+
+# ------------------------------------------------------------------------------------ torch
+def _topmost_torch(mask):
+    import torch
+
+    # int16 multiply + max is ~40x faster on CPU than where/argmax over the z axis
+    index = torch.arange(1, mask.shape[-1] + 1, device=mask.device, dtype=torch.int16)
+    top = (mask.to(torch.int16) * index).amax(dim=-1).long() - 1
+    return top.clamp(min=0), top >= 0
+
+
+def _heights_torch(values, kind: str, threshold: float):
+    import torch
+
+    # float32 keeps heights to ~1e-5 voxel on grids up to a few hundred voxels
+    v = values if values.dtype == torch.float64 else values.to(torch.float32)
+    r = v.shape[-1]
+
+    def take(x, index):
+        return torch.gather(x, -1, index.unsqueeze(-1)).squeeze(-1)
+
+    if kind == "tsdf":
+        k, has_inside = _topmost_torch(v <= 0)
+        j, has_near = _topmost_torch(v < THIN_BODY_DISTANCE_VOXELS)
+        j1 = torch.clamp(j + 1, max=r - 1)
+        from_j = j + 0.5 - take(v, j)
+        from_j1 = torch.where(
+            j < r - 1, j1 + 0.5 - take(v, j1), torch.full_like(from_j, -float("inf"))
+        )
+        thin_above = torch.where(from_j1 > from_j, j1, j)
+        above = torch.where(has_inside & (k >= j - 1), torch.clamp(k + 1, max=r - 1), thin_above)
+        f_above = take(v, above)
+        f_next = take(v, torch.clamp(above + 1, max=r - 1))
+        slope = torch.where(
+            above < r - 1, torch.clamp(f_next - f_above, *SLOPE_LIMITS), torch.ones_like(f_above)
+        )
+        height = above + 0.5 - f_above / slope
+        return torch.where(has_inside | has_near, height, torch.full_like(height, float("nan")))
+    occupied = v > threshold
+    k, has = _topmost_torch(occupied)
+    if kind == "fraction":
+        f = torch.clamp(take(v, k), 0.0, 1.0)
+        filled_below = (k > 0) & take(occupied, torch.clamp(k - 1, min=0))
+        height = torch.where(filled_below, k + f, k + 0.5 + f / 2)
+    else:
+        height = (k + 1).to(v.dtype)
+    return torch.where(has, height, torch.full_like(height, float("nan")))
+
+
+def max_deflection_voxels_torch(
+    undeformed, deformed, kind: str, occupied_threshold: float | None = None
+):
+    """Max deflection in voxels per sample of (B, R, R, R) tensors → (B,) float tensor.
+
+    NaN for a sample without an interior column in both grids (e.g. an empty prediction).
+    No gradient flows (argmax readout); runs on the tensors' device.
+    """
+    import torch
+
+    _check_kind(kind)
+    threshold = DEFAULT_THRESHOLD[kind] if occupied_threshold is None else occupied_threshold
+    with torch.no_grad():
+        sag = _heights_torch(undeformed, kind, threshold) - _heights_torch(
+            deformed, kind, threshold
+        )
+        defined = ~torch.isnan(sag)
+        inner = defined.clone()
+        inner[:, 1:, :] &= defined[:, :-1, :]
+        inner[:, :-1, :] &= defined[:, 1:, :]
+        inner[:, :, 1:] &= defined[:, :, :-1]
+        inner[:, :, :-1] &= defined[:, :, 1:]
+        inner[:, 0, :] = False
+        inner[:, -1, :] = False
+        inner[:, :, 0] = False
+        inner[:, :, -1] = False
+        flat = sag.reshape(sag.shape[0], -1)
+        defined = inner.reshape(sag.shape[0], -1)
+        best = torch.where(defined, flat, torch.full_like(flat, -float("inf"))).amax(dim=1)
+        best = torch.where(defined.any(dim=1), best, torch.full_like(best, float("nan")))
+    return best.to(torch.float32)

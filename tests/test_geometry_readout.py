@@ -1,0 +1,110 @@
+"""Surface-height and deflection readouts from TSDF / fraction / binary grids, numpy and torch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from defonet.errors import UserError
+from defonet.geometry.grid import GridSpec
+from defonet.geometry.readout import (
+    max_deflection,
+    max_deflection_voxels_torch,
+    surface_heights_m,
+)
+from defonet.geometry.voxelize import voxelize_mesh
+
+GRID = GridSpec(32, (-0.05, -0.35, -0.35), 0.7 / 32)
+LENGTH_M, WIDTH_M, THICKNESS_M = 0.6, 0.3, 0.03
+
+
+def plank(shift_z_m: float = 0.0) -> trimesh.Trimesh:
+    box = trimesh.creation.box(extents=(LENGTH_M, WIDTH_M, THICKNESS_M))
+    box.apply_translation((LENGTH_M / 2, 0.0, -THICKNESS_M / 2 + shift_z_m))
+    return box
+
+
+def sagging_plank(max_sag_m: float, peak_x_m: float) -> trimesh.Trimesh:
+    """A plank bent down along a parabola through 0 at both ends with its vertex at peak_x_m."""
+    mesh = plank()
+    for _ in range(5):
+        mesh = mesh.subdivide()
+    x = mesh.vertices[:, 0]
+    left = np.clip(x / peak_x_m, 0, 1)
+    right = np.clip((LENGTH_M - x) / (LENGTH_M - peak_x_m), 0, 1)
+    sag = max_sag_m * np.where(x <= peak_x_m, 1 - (1 - left) ** 2, 1 - (1 - right) ** 2)
+    vertices = mesh.vertices.copy()
+    vertices[:, 2] -= sag
+    return trimesh.Trimesh(vertices, mesh.faces, process=False)
+
+
+def test_top_height_of_a_plank_from_each_readout():
+    grids = voxelize_mesh(plank(), GRID)
+    inner = (slice(6, 24), slice(12, 20))
+    tsdf = surface_heights_m(grids.tsdf, GRID, "tsdf")[inner]
+    fraction = surface_heights_m(grids.fraction, GRID, "fraction")[inner]
+    binary = surface_heights_m(grids.binary, GRID, "binary")[inner]
+    assert np.max(np.abs(tsdf)) < 0.05 * GRID.pitch_m
+    assert np.max(np.abs(fraction)) < 0.05 * GRID.pitch_m
+    assert np.all((binary >= 0) & (binary < GRID.pitch_m + 1e-12))  # quantised upwards
+    empty = surface_heights_m(grids.tsdf, GRID, "tsdf")
+    assert np.isnan(empty[0, 0]) and np.isnan(empty[:, 0]).all()
+
+
+@pytest.mark.parametrize("shift_vox", [0.3, 0.7, 1.45])
+def test_shifting_a_plank_down_reads_as_that_deflection(shift_vox):
+    before = voxelize_mesh(plank(), GRID)
+    after = voxelize_mesh(plank(-shift_vox * GRID.pitch_m), GRID)
+    tsdf = max_deflection(before.tsdf, after.tsdf, GRID, "tsdf")
+    assert tsdf.max_voxels == pytest.approx(shift_vox, abs=0.05)
+    assert tsdf.max_m == pytest.approx(shift_vox * GRID.pitch_m, abs=0.05 * GRID.pitch_m)
+    fraction = max_deflection(before.fraction, after.fraction, GRID, "fraction")
+    assert fraction.max_voxels == pytest.approx(shift_vox, abs=0.05)
+    # binary can only see whole voxels
+    binary = max_deflection(before.binary, after.binary, GRID, "binary")
+    assert (
+        min(
+            abs(binary.max_voxels - np.floor(shift_vox)),
+            abs(binary.max_voxels - np.ceil(shift_vox)),
+        )
+        < 1e-9
+    )
+
+
+def test_parabolic_sag_reads_its_maximum_and_location():
+    sag_m, peak_x_m = 2.4 * GRID.pitch_m, 0.22
+    before = voxelize_mesh(plank(), GRID)
+    after = voxelize_mesh(sagging_plank(sag_m, peak_x_m), GRID)
+    result = max_deflection(before.tsdf, after.tsdf, GRID, "tsdf")
+    assert result.max_m == pytest.approx(sag_m, abs=0.1 * GRID.pitch_m)
+    assert abs(result.x_m - peak_x_m) <= 1.5 * GRID.pitch_m
+    assert abs(result.y_m) < WIDTH_M / 2
+    profile = result.profile_m[np.isfinite(result.profile_m)]
+    assert profile.max() == pytest.approx(result.max_m)
+    # sag falls off towards the supports
+    assert profile[0] < 0.5 * sag_m and profile[-1] < 0.5 * sag_m
+
+
+def test_torch_readout_equals_numpy_for_every_kind():
+    before = voxelize_mesh(plank(), GRID)
+    afters = [voxelize_mesh(sagging_plank(s * GRID.pitch_m, 0.3), GRID) for s in (0.4, 1.7)]
+    empty = np.zeros(GRID.shape, np.float32)
+    for kind, field in (("tsdf", "tsdf"), ("fraction", "fraction"), ("binary", "binary")):
+        und = np.stack([getattr(before, field)] * 3).astype(np.float32)
+        deformed = [getattr(a, field).astype(np.float32) for a in afters]
+        deformed.append(empty + (3.0 if kind == "tsdf" else 0.0))
+        dfm = np.stack(deformed)
+        got = max_deflection_voxels_torch(torch.from_numpy(und), torch.from_numpy(dfm), kind)
+        assert got.shape == (3,)
+        expected = [max_deflection(und[i], dfm[i], GRID, kind).max_voxels for i in range(3)]
+        assert np.allclose(got[:2].numpy(), expected[:2], atol=1e-4)
+        assert np.isnan(got[2]) and np.isnan(expected[2])
+
+
+def test_bad_kind_and_shape_are_user_errors():
+    with pytest.raises(UserError, match="kind"):
+        surface_heights_m(np.zeros(GRID.shape), GRID, "centroid")
+    with pytest.raises(UserError, match="shape"):
+        surface_heights_m(np.zeros((4, 4, 4)), GRID, "tsdf")
