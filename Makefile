@@ -29,10 +29,10 @@ test: lint
 	$(BIN)/python -m pytest -q
 
 repro: $(STAMP)
-	$(BIN)/dvc repro
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
 
 ui: $(STAMP)
-	$(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --host 127.0.0.1 --port 5000
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --host 127.0.0.1 --port 5000 --workers 1
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

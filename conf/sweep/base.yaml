@@ -1,0 +1,30 @@
+# Every sweep setting with its default; the search spaces in this folder extend it
+# (`defaults: [base, _self_]`) and set only what differs. Not a sweep on its own (no params).
+name: base
+experiment: bridge                    # the train experiment every trial starts from (+experiment=)
+study_name: ${.name}-${.experiment}
+storage: sqlite:///optuna.db          # any SQLAlchemy URL (postgresql://, mysql://) for many hosts
+sampler: tpe                          # tpe | random | grid
+seed: 0
+n_trials: 10
+timeout_s: null                       # no new trial starts after this many seconds (per worker)
+direction: minimize
+metric: val/deflection_error_vox
+pruner:
+  kind: median                        # median | none
+  n_startup_trials: 3
+  n_warmup_steps: 1                   # epochs reported before a trial may be pruned
+output_dir: outputs/sweeps            # trial checkpoints and best_config.yaml per study
+tracking_uri: null                    # null: the train config's logger.tracking_uri
+mlflow_experiment: null               # null: the train config's MLflow experiment
+test_metrics: false                   # also evaluate each trial's generator.pt on the test split
+train_config: train                   # conf/<train_config>.yaml is what trials compose
+train_conf_dir: null                  # null: the project's conf/ folder
+train_overrides: []                   # fixed for every trial, e.g. [trainer.max_epochs=10]
+train_fn: defonet.training:train      # module:function with train()'s signature
+evaluate_fn: defonet.sweeps.testeval:evaluate_test_split
+heartbeat_interval_s: 30              # Optuna heartbeat: a dead worker's trial fails after
+grace_period_s: 120                   #   grace_period_s and is retried with the same params
+max_retry: 2
+params: {}
+report: null

@@ -1,0 +1,168 @@
+"""The ablation aggregate: metrics of complete trials grouped by one parameter, over seeds.
+
+For the critic's condition layer: mean ± std (sample std, n − 1) of the validation and test
+metrics per layer, the winner chosen on the *validation* mean (the test split only reports),
+written as `<dir>/<name>.json`, `.md` and `.png`, and logged on the study's parent run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from defonet.sweeps import tracking
+from defonet.sweeps.spec import SweepSpec
+
+
+def aggregate_by(trials: Sequence, group_by: str, metrics: Sequence[str],
+                 objective_metric: str) -> dict:
+    """{group value: {metric: {mean, std, n, values}, "seeds": [...]}} over complete trials."""
+    groups: dict[str, dict] = {}
+    for trial in sorted(trials, key=lambda t: t.number):
+        key = str(trial.params[group_by])
+        group = groups.setdefault(key, {"trials": [], "seeds": [], "values": {m: [] for m in metrics}})
+        group["trials"].append(trial.number)
+        group["seeds"].append(trial.params.get("seed"))
+        for metric in metrics:
+            value = trial.value if metric == objective_metric else trial.user_attrs.get(metric)
+            if value is not None and math.isfinite(float(value)):
+                group["values"][metric].append(float(value))
+    out = {}
+    for key, group in groups.items():
+        stats = {}
+        for metric, values in group["values"].items():
+            if values:
+                arr = np.asarray(values)
+                std = float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+                stats[metric] = {"mean": float(arr.mean()), "std": std, "n": int(arr.size),
+                                 "values": values}
+        out[key] = {"trials": group["trials"], "seeds": group["seeds"], "metrics": stats}
+    return out
+
+
+def _sort_key(value: str):
+    try:
+        return (0, float(value))
+    except ValueError:
+        return (1, value)
+
+
+def pick_winner(groups: dict, metric: str, direction: str) -> str | None:
+    scored = {k: g["metrics"][metric]["mean"] for k, g in groups.items() if metric in g["metrics"]}
+    if not scored:
+        return None
+    pick = min if direction == "minimize" else max
+    return pick(scored, key=scored.get)
+
+
+def runner_up_margin(groups: dict, winner: str | None, metric: str, direction: str) -> dict:
+    """How far the runner-up trails the winner, and whether that is within one seed std."""
+    scored = {k: g["metrics"][metric] for k, g in groups.items() if metric in g["metrics"]}
+    if winner is None or len(scored) < 2:
+        return {"runner_up": None, "margin_to_runner_up": None, "within_spread": None}
+    sign = 1.0 if direction == "minimize" else -1.0
+    others = {k: v for k, v in scored.items() if k != winner}
+    runner_up = min(others, key=lambda k: sign * others[k]["mean"])
+    margin = abs(others[runner_up]["mean"] - scored[winner]["mean"])
+    spread = max(scored[winner]["std"], others[runner_up]["std"])
+    return {"runner_up": runner_up, "margin_to_runner_up": margin, "within_spread": margin <= spread}
+
+
+def ablation_markdown(report: dict) -> str:
+    metrics = report["metrics"]
+    lines = [f"# Ablation: {report['group_by']} ({report['study_name']})", "",
+             f"Mean ± std over seeds (sample std); winner chosen on `{report['objective']}` "
+             f"({report['direction']}).", ""]
+    lines.append("| " + " | ".join([report["group_by"], "seeds"] + metrics) + " |")
+    lines.append("|" + "---|" * (len(metrics) + 2))
+    for key in sorted(report["groups"], key=_sort_key):
+        group = report["groups"][key]
+        cells = [key + (" **(winner)**" if key == report["winner"] else ""), str(len(group["trials"]))]
+        for metric in metrics:
+            stat = group["metrics"].get(metric)
+            cells.append("–" if stat is None else f"{stat['mean']:.4g} ± {stat['std']:.2g}")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    if report["winner"] is not None:
+        win = report["groups"][report["winner"]]["metrics"][report["objective"]]
+        lines.append(f"Winner: {report['group_by']} = {report['winner']} with "
+                     f"{report['objective']} = {win['mean']:.4g} ± {win['std']:.2g} "
+                     f"over {win['n']} seeds.")
+        margin = report.get("margin_to_runner_up")
+        if margin is not None:
+            verdict = ("within the seeds' spread: not a significant win" if report["within_spread"]
+                       else "larger than the seeds' spread")
+            lines.append(f"Margin to the runner-up ({report['runner_up']}): {margin:.3g}, {verdict}.")
+    else:
+        lines.append("No complete trial yet: no winner.")
+    return "\n".join(lines) + "\n"
+
+
+def ablation_chart(report: dict, path: Path) -> None:
+    """Bar chart: one panel per metric, mean with ±std error bars per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = [m for m in report["metrics"]
+               if any(m in g["metrics"] for g in report["groups"].values())]
+    keys = sorted(report["groups"], key=_sort_key)
+    fig, axes = plt.subplots(1, max(1, len(metrics)), figsize=(4 * max(1, len(metrics)), 3.2),
+                             squeeze=False)
+    for axis, metric in zip(axes[0], metrics):
+        means = [report["groups"][k]["metrics"].get(metric, {}).get("mean", np.nan) for k in keys]
+        stds = [report["groups"][k]["metrics"].get(metric, {}).get("std", 0.0) for k in keys]
+        colours = ["tab:orange" if k == report["winner"] else "tab:blue" for k in keys]
+        axis.bar(keys, means, yerr=stds, capsize=4, color=colours)
+        axis.set_xlabel(report["group_by"])
+        axis.set_title(metric, fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, parent_id: str) -> dict:
+    """Aggregate, write json/md/png under `spec.report.dir`, log them and the means on the parent."""
+    assert spec.report is not None
+    metrics = list(dict.fromkeys([spec.metric, *spec.report.metrics]))
+    groups = aggregate_by(complete_trials, spec.report.group_by, metrics, spec.metric)
+    report = {
+        "study_name": spec.study_name, "group_by": spec.report.group_by,
+        "objective": spec.metric, "direction": spec.direction, "metrics": metrics,
+        "n_complete": len(complete_trials), "groups": groups,
+        "winner": pick_winner(groups, spec.metric, spec.direction),
+    }
+    report.update(runner_up_margin(groups, report["winner"], spec.metric, spec.direction))
+    folder = Path(spec.report.dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    json_path = folder / f"{spec.report.name}.json"
+    md_path = folder / f"{spec.report.name}.md"
+    png_path = folder / f"{spec.report.name}.png"
+    _write_atomic(json_path, json.dumps(report, indent=1, sort_keys=True) + "\n")
+    _write_atomic(md_path, ablation_markdown(report))
+    ablation_chart(report, png_path)
+    for path in (json_path, md_path, png_path):
+        tracking.log_file_artifact(client, parent_id, path)
+    for key, group in groups.items():
+        for metric, stat in group["metrics"].items():
+            safe = metric.replace("/", "_")
+            client.log_metric(parent_id, f"ablation/{key}/{safe}_mean", stat["mean"])
+            client.log_metric(parent_id, f"ablation/{key}/{safe}_std", stat["std"])
+    if report["winner"] is not None:
+        client.set_tag(parent_id, f"ablation.winner.{spec.report.group_by}", report["winner"])
+    report["paths"] = {"json": str(json_path), "md": str(md_path), "png": str(png_path)}
+    return report

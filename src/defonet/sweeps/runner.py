@@ -1,0 +1,550 @@
+"""Drive an Optuna study directly (not the Hydra sweeper, which pins optuna < 3).
+
+One call of `run_sweep` is one worker. Any number of workers, on one machine or many, share a
+study through its RDB storage (`sqlite:///optuna.db` by default); together they run exactly
+`n_trials` counted trials:
+- counted = complete + pruned + running + failed-and-not-retried; before each trial a worker
+  stops if the count is reached, and a worker that lost the race for the last slot (its new
+  trial's number is not among the first `n_trials` counted) gives the slot back at once;
+- a killed worker's trial is failed on the next start (its pid is gone on this host, or its
+  Optuna heartbeat went stale elsewhere) and re-enqueued with the same parameters, so a rerun
+  of the same command resumes the study where it stopped.
+Each trial composes the train config (experiment + sweep overrides + the trial's suggestions)
+and calls the same `train` function `src/train.py` uses.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from defonet.config import compose
+from defonet.errors import ConfigError, UserError, one_line
+from defonet.sweeps import tracking
+from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
+
+log = logging.getLogger(__name__)
+
+PARENT_ATTR = "mlflow_parent_run_id"
+SURPLUS_ATTR = "surplus"
+KILLED_ATTR = "killed"
+OVERRIDES_ATTR = "overrides"
+ERROR_ATTR = "error"
+#: A worker stops after this many failed trials in a row (a broken dataset or config fails
+#: every trial the same way; better one clear line than n_trials tracebacks).
+MAX_FAILURES_IN_A_ROW = 3
+
+
+@dataclass
+class SweepResult:
+    study_name: str
+    parent_run_id: str
+    n_complete: int
+    n_pruned: int
+    n_failed: int
+    best_trial_number: int | None
+    best_value: float | None
+    best_params: dict
+    best_config_path: Path | None
+    ran_here: list[int] = field(default_factory=list)
+    report: dict | None = None
+
+
+class _TrialError(Exception):
+    """A trial that failed (training error, bad suggested config): the study goes on."""
+
+
+class _Surplus(Exception):  # noqa: N818 - a control signal, not an error
+    """This worker's trial came after the study was already full."""
+
+
+# --------------------------------------------------------------------------------------------
+# configs
+
+def load_callable(path: str) -> Callable:
+    module_name, _, attr = path.partition(":")
+    try:
+        return getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"cannot load {path!r}: {one_line(exc)}") from None
+
+
+def compose_train(spec: SweepSpec, overrides: list[str]) -> DictConfig:
+    experiment = [f"+experiment={spec.experiment}"] if spec.experiment else []
+    conf_dir = Path(spec.train_conf_dir) if spec.train_conf_dir else None
+    return compose(spec.train_config, experiment + list(spec.train_overrides) + overrides,
+                   conf_dir=conf_dir)
+
+
+def resolve_choices(spec: SweepSpec, probe: DictConfig) -> dict[str, list]:
+    """Concrete choices per categorical parameter (`critic_layers` → 0..len(critic channels))."""
+    out: dict[str, list] = {}
+    for param in spec.params:
+        if param.kind != "categorical":
+            continue
+        if param.choices == CRITIC_LAYERS:
+            channels = OmegaConf.select(probe, "model.critic.channels")
+            if channels is None:
+                raise ConfigError(
+                    f"sweep.params.{param.name}: choices {CRITIC_LAYERS!r} needs "
+                    "model.critic.channels in the train config"
+                )
+            out[param.name] = list(range(len(channels) + 1))
+        else:
+            out[param.name] = list(param.choices)
+    return out
+
+
+def tracking_settings(spec: SweepSpec, probe: DictConfig) -> tuple[str, str, list[str]]:
+    """(tracking URI, MLflow experiment, overrides that make training log to the same place)."""
+    uri = (spec.tracking_uri or OmegaConf.select(probe, "logger.tracking_uri")
+           or os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db")
+    name = (spec.mlflow_experiment or OmegaConf.select(probe, "logger.experiment_name")
+            or OmegaConf.select(probe, "experiment_name") or f"sweep-{spec.study_name}")
+    overrides = []
+    if spec.tracking_uri and OmegaConf.select(probe, "logger.tracking_uri") is not None:
+        overrides.append(f"logger.tracking_uri={spec.tracking_uri}")
+    if spec.mlflow_experiment and OmegaConf.select(probe, "logger.experiment_name") is not None:
+        overrides.append(f"logger.experiment_name={spec.mlflow_experiment}")
+    return str(uri), str(name), overrides
+
+
+# --------------------------------------------------------------------------------------------
+# the study
+
+def make_storage(spec: SweepSpec, attempts: int = 5):
+    """The study's RDB storage, with heartbeats so a dead worker's trial is failed and retried.
+
+    Workers starting together may race to create the schema; the loser retries."""
+    import warnings
+
+    from optuna.exceptions import ExperimentalWarning
+    from optuna.storages import RDBStorage
+
+    engine_kwargs = {}
+    if spec.storage.startswith("sqlite"):
+        # Workers share one file: wait for its lock instead of failing with "database is locked".
+        engine_kwargs = {"connect_args": {"timeout": 60}}
+    for attempt in range(attempts):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ExperimentalWarning)
+                return RDBStorage(
+                    spec.storage, engine_kwargs=engine_kwargs,
+                    heartbeat_interval=spec.heartbeat_interval_s,
+                    grace_period=spec.grace_period_s,
+                    heartbeat_stale_trial_callback=_retry_callback(spec.max_retry),
+                )
+        except Exception as exc:  # SQLAlchemy raises many types for a bad URL or a busy schema
+            racing = "UNIQUE constraint" in str(exc) or "already exists" in str(exc) \
+                or "locked" in str(exc)
+            if racing and attempt + 1 < attempts:
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            raise ConfigError(
+                f"sweep.storage={tracking.redact_url(spec.storage)!r}: {one_line(exc)[:300]}"
+            ) from None
+    raise AssertionError("unreachable")
+
+
+def _retry_callback(max_retry: int | None):
+    import warnings
+
+    from optuna.exceptions import ExperimentalWarning
+    from optuna.storages import RetryHeartbeatStaleTrialCallback
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        return RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+
+
+def _retried_number(trial) -> int | None:
+    import warnings
+
+    from optuna.exceptions import ExperimentalWarning
+    from optuna.storages import RetryHeartbeatStaleTrialCallback
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        return RetryHeartbeatStaleTrialCallback.retried_trial_number(trial)
+
+
+def make_sampler(spec: SweepSpec, choices: Mapping[str, list], seed: int):
+    import optuna
+
+    if spec.sampler == "grid":
+        return optuna.samplers.GridSampler({p.name: choices[p.name] for p in spec.params}, seed=seed)
+    if spec.sampler == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    return optuna.samplers.TPESampler(seed=seed)
+
+
+def make_pruner(spec: SweepSpec):
+    import optuna
+
+    if spec.pruner.kind == "none":
+        return optuna.pruners.NopPruner()
+    return optuna.pruners.MedianPruner(
+        n_startup_trials=spec.pruner.n_startup_trials, n_warmup_steps=spec.pruner.n_warmup_steps
+    )
+
+
+def open_study(spec: SweepSpec, storage, sampler, pruner):
+    """(study, created_here). Exactly one of several racing workers creates the study."""
+    import optuna
+
+    try:
+        study = optuna.create_study(storage=storage, study_name=spec.study_name, sampler=sampler,
+                                    pruner=pruner, direction=spec.direction, load_if_exists=False)
+        return study, True
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler,
+                                  pruner=pruner)
+    wanted = optuna.study.StudyDirection.MINIMIZE if spec.direction == "minimize" \
+        else optuna.study.StudyDirection.MAXIMIZE
+    if study.direction != wanted:
+        raise ConfigError(
+            f"study {spec.study_name!r} exists with direction {study.direction.name.lower()}, "
+            f"the sweep asks {spec.direction}: use another sweep.study_name"
+        )
+    return study, False
+
+
+def is_counted(trial, retried: set[int]) -> bool:
+    """Whether a trial takes one of the study's `n_trials` slots."""
+    from optuna.trial import TrialState
+
+    attrs = trial.user_attrs
+    if attrs.get(SURPLUS_ATTR):
+        return False
+    if trial.state in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING):
+        return True
+    if trial.state == TrialState.FAIL:
+        # A killed trial that was re-enqueued is replaced by its retry.
+        return not attrs.get(KILLED_ATTR) and trial.number not in retried
+    return False
+
+
+def counted_trials(study) -> list:
+    trials = study.get_trials(deepcopy=False)
+    retried = {_retried_number(t) for t in trials} - {None}
+    return [t for t in trials if is_counted(t, retried)]
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def fail_dead_trials(study, client) -> list[int]:
+    """Fail RUNNING trials whose worker died on this host, close their runs, re-enqueue them.
+
+    Workers on other hosts are covered by Optuna's heartbeat (failed after the grace period)."""
+    from optuna.trial import TrialState
+
+    me = tracking.worker_identity()
+    failed = []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        attrs = trial.user_attrs
+        if attrs.get("worker_host") != me["worker_host"] or "worker_pid" not in attrs:
+            continue
+        if attrs["worker_pid"] == me["worker_pid"] or _pid_alive(int(attrs["worker_pid"])):
+            continue
+        study._storage.set_trial_user_attr(trial._trial_id, KILLED_ATTR, True)
+        if not study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL):
+            continue  # someone else finished it meanwhile
+        failed.append(trial.number)
+        run_id = attrs.get(tracking.RUN_ID_ATTR)
+        if run_id and tracking.run_exists(client, run_id):
+            tracking.close_trial_run(client, run_id, "FAIL", error="worker killed; retried")
+        _retry_callback(None)(study, study._storage.get_trial(trial._trial_id))
+        log.warning("trial %d: its worker (pid %s) is gone; marked failed and re-enqueued",
+                    trial.number, attrs["worker_pid"])
+    return failed
+
+
+def ensure_parent_run(spec: SweepSpec, study, created: bool, client, experiment_id: str,
+                      params: dict) -> str:
+    """The study's parent run: created by the worker that created the study, else awaited."""
+    if not created:
+        existing = study.user_attrs.get(PARENT_ATTR) or _await_parent(study)
+        if existing and tracking.run_exists(client, existing):
+            return existing
+    tags = {"optuna.storage": tracking.redact_url(spec.storage), "optuna.sampler": spec.sampler}
+    run_id = tracking.create_parent_run(client, experiment_id, spec.study_name, tags, params)
+    study.set_user_attr(PARENT_ATTR, run_id)
+    return run_id
+
+
+def _await_parent(study, wait_s: float = 30.0) -> str | None:
+    """A worker that loaded a fresh study waits for its creator to publish the parent run."""
+    import optuna
+
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        fresh = optuna.load_study(study_name=study.study_name, storage=study._storage)
+        if PARENT_ATTR in fresh.user_attrs:
+            return fresh.user_attrs[PARENT_ATTR]
+        if fresh.trials:  # an old study without a parent: make one
+            return None
+        time.sleep(0.2)
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# one worker
+
+def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = None,
+              evaluate_fn: Callable | None = None) -> SweepResult:
+    """Run this worker's share of the study; returns the study's state when it stops."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    train_fn = train_fn or load_callable(spec.train_fn)
+    if spec.test_metrics and evaluate_fn is None:
+        evaluate_fn = load_callable(spec.evaluate_fn)
+    probe = compose_train(spec, [])  # bad experiment/overrides fail here, before any work
+    choices = resolve_choices(spec, probe)
+    for param in spec.params:
+        _check_key(spec, probe, param.name)
+    n_trials: float = spec.n_trials if spec.n_trials is not None else math.inf  # timeout only
+    if spec.sampler == "grid":
+        n_trials = min(n_trials, spec.grid_size(choices))
+    storage = make_storage(spec)  # a bad storage URL fails before the tracking store is touched
+    tracking_uri, experiment_name, tracking_overrides = tracking_settings(spec, probe)
+    client = tracking.client_for(tracking_uri)
+    experiment_id = tracking.experiment_id_for(client, experiment_name, tracking_uri)
+
+    study, created = open_study(spec, storage, make_sampler(spec, choices, spec.seed), make_pruner(spec))
+    # Distinct, reproducible sampler seeds: per worker and per resumption of the study.
+    seed = spec.seed + 100_003 * worker + len(study.get_trials(deepcopy=False))
+    study.sampler = make_sampler(spec, choices, seed)
+    parent_id = ensure_parent_run(spec, study, created, client, experiment_id,
+                                  _parent_params(spec, choices, n_trials))
+    tracking.set_parent_status(client, parent_id, "RUNNING")
+    fail_dead_trials(study, client)
+
+    ran_here: list[int] = []
+    context = _TrialContext(spec, choices, tracking_overrides, parent_id, tracking_uri, client,
+                            train_fn, evaluate_fn)
+    started = time.monotonic()
+    interrupted = False
+    failures = 0
+    try:
+        while True:
+            if spec.timeout_s is not None and time.monotonic() - started >= spec.timeout_s:
+                break
+            if len(counted_trials(study)) >= n_trials:
+                break
+            try:
+                study.optimize(lambda trial: context.objective(study, trial, n_trials),
+                               n_trials=1, catch=(_TrialError,),
+                               callbacks=[context.after_trial])
+            except _Surplus:
+                break
+            if context.last_trial is not None:
+                ran_here.append(context.last_trial)
+                failures = failures + 1 if context.last_failed else 0
+                if failures >= MAX_FAILURES_IN_A_ROW:
+                    raise UserError(
+                        f"sweep {spec.study_name}: {failures} trials failed in a row, stopping; "
+                        f"last error: {context.last_error}"
+                    )
+    except KeyboardInterrupt:
+        interrupted = True
+        context.close_current(study, "FAIL", "interrupted")
+        raise
+    finally:
+        finished = _finish(spec, study, client, parent_id, interrupted, context.evaluate_report)
+    finished.ran_here = ran_here
+    return finished
+
+
+def _check_key(spec: SweepSpec, probe: DictConfig, name: str) -> None:
+    """Groups and keys a parameter overrides must exist, so a typo fails before training."""
+    key = spec.param(name).override_key
+    if OmegaConf.select(probe, key, default="__missing__") == "__missing__":
+        raise ConfigError(f"sweep.params.{name}: {key!r} is not a key of the train config")
+
+
+def _parent_params(spec: SweepSpec, choices: Mapping, n_trials: float) -> dict:
+    params = {"sweep.name": spec.name, "sweep.sampler": spec.sampler, "sweep.seed": spec.seed,
+              "sweep.n_trials": n_trials if math.isfinite(n_trials) else None, "sweep.metric": spec.metric,
+              "sweep.direction": spec.direction, "sweep.experiment": spec.experiment,
+              "sweep.train_overrides": list(spec.train_overrides)}
+    for p in spec.params:
+        space = choices.get(p.name) or [p.low, p.high] + (["log"] if p.log else [])
+        params[f"space.{p.name}"] = f"{p.kind} {space}"
+    return params
+
+
+class _TrialContext:
+    """Everything one trial needs, and the bookkeeping after it."""
+
+    def __init__(self, spec, choices, tracking_overrides, parent_id, tracking_uri, client,
+                 train_fn, evaluate_fn):
+        self.spec = spec
+        self.choices = choices
+        self.tracking_overrides = tracking_overrides
+        self.parent_id = parent_id
+        self.tracking_uri = tracking_uri
+        self.client = client
+        self.train_fn = train_fn
+        self.evaluate_fn = evaluate_fn
+        self.current = None
+        self.last_trial: int | None = None
+        self.last_failed = False
+        self.last_error = ""
+        self.evaluate_report = spec.report is not None
+
+    def objective(self, study, trial, n_trials: float) -> float:
+        from optuna_integration import PyTorchLightningPruningCallback
+
+        self.current, self.last_trial = trial, None
+        for key, value in tracking.worker_identity().items():
+            trial.set_user_attr(key, value)
+        if not _has_slot(study, trial, n_trials):
+            trial.set_user_attr(SURPLUS_ATTR, True)
+            self.current = None
+            raise _Surplus()
+        self.last_trial = trial.number
+        try:
+            values = {p.name: p.suggest(trial, self.choices.get(p.name)) for p in self.spec.params}
+            trial_dir = Path(self.spec.output_dir) / self.spec.study_name / f"trial_{trial.number:04d}"
+            overrides = [self.spec.param(n).override_for(v) for n, v in values.items()]
+            overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}"]
+            trial.set_user_attr(OVERRIDES_ATTR, overrides)
+            cfg = compose_train(self.spec, overrides)
+            pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)
+            tagger = tracking.make_trial_run_tagger(trial, self.parent_id, self.spec.study_name,
+                                                    self.tracking_uri, values)
+            result = self.train_fn(cfg, extra_callbacks=[pruner, tagger],
+                                   mlflow_parent_run_id=self.parent_id)
+            pruner.check_pruned()
+            value = float(result.monitor_value)
+            if not math.isfinite(value):
+                raise ValueError(f"{self.spec.metric} is {value}")
+            for key, metric in (getattr(result, "metrics", None) or {}).items():
+                # the last epoch's validation metrics, for the ablation table and comparisons
+                if key.startswith("val/") and isinstance(metric, (int, float)):
+                    trial.set_user_attr(key, float(metric))
+            if self.evaluate_fn is not None:
+                test = self.evaluate_fn(cfg, result)
+                for key, metric in test.items():
+                    trial.set_user_attr(key, float(metric))
+                    if tagger.run_id:
+                        self.client.log_metric(tagger.run_id, key, float(metric))
+            trial.set_user_attr(self.spec.metric, value)
+            return value
+        except Exception as exc:
+            import optuna
+
+            if isinstance(exc, optuna.TrialPruned):
+                raise
+            trial.set_user_attr(ERROR_ATTR, one_line(f"{type(exc).__name__}: {exc}")[:2000])
+            if isinstance(exc, UserError):  # one line says it all: no traceback
+                raise _TrialError(one_line(exc)) from None
+            raise _TrialError(str(exc)) from exc
+
+    def after_trial(self, study, frozen) -> None:
+        """Close the trial's run with its outcome; record the value curve on the parent."""
+        self.current = None
+        state = frozen.state.name
+        self.last_failed = state == "FAIL"
+        self.last_error = frozen.user_attrs.get(ERROR_ATTR, "")
+        run_id = frozen.user_attrs.get(tracking.RUN_ID_ATTR)
+        if run_id and tracking.run_exists(self.client, run_id):
+            tracking.close_trial_run(self.client, run_id, state, frozen.value,
+                                     frozen.user_attrs.get(ERROR_ATTR))
+        if frozen.value is not None:
+            self.client.log_metric(self.parent_id, "trial_value", frozen.value, step=frozen.number)
+        try:
+            best = study.best_value
+        except ValueError:
+            return
+        self.client.log_metric(self.parent_id, "best_value", best, step=frozen.number)
+
+    def close_current(self, study, state: str, reason: str) -> None:
+        """An interrupted trial: close its run, and re-enqueue it so a rerun resumes it."""
+        from optuna.trial import TrialState
+
+        trial = self.current
+        if trial is None:
+            return
+        frozen = study._storage.get_trial(trial._trial_id)
+        run_id = frozen.user_attrs.get(tracking.RUN_ID_ATTR)
+        if run_id and tracking.run_exists(self.client, run_id):
+            tracking.close_trial_run(self.client, run_id, state, error=reason)
+        if frozen.state == TrialState.FAIL:
+            _retry_callback(None)(study, frozen)
+
+
+def _has_slot(study, trial, n_trials: float) -> bool:
+    """Trials are numbered in creation order, so the first `n_trials` counted ones win a race."""
+    earlier = [t for t in counted_trials(study) if t.number < trial.number]
+    return len(earlier) < n_trials
+
+
+def _finish(spec: SweepSpec, study, client, parent_id: str, interrupted: bool,
+            with_report: bool) -> SweepResult:
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    best = None
+    if complete:
+        best = study.best_trial
+    best_path = None
+    if best is not None:
+        best_path = write_best_config(spec, best)
+        tracking.log_file_artifact(client, parent_id, best_path)
+        client.log_metric(parent_id, "best_value", best.value, step=best.number)
+        client.set_tag(parent_id, "optuna.best_trial", str(best.number))
+        client.set_tag(parent_id, "optuna.best_params", str(best.params))
+    report = None
+    if with_report and complete:
+        from defonet.sweeps.ablation import write_ablation_report
+
+        report = write_ablation_report(spec, complete, client, parent_id)
+    still_running = any(t.state == TrialState.RUNNING for t in study.get_trials(deepcopy=False))
+    if interrupted:
+        tracking.set_parent_status(client, parent_id, "KILLED")
+    elif not still_running:
+        tracking.set_parent_status(client, parent_id, "FINISHED")
+    return SweepResult(
+        study_name=spec.study_name, parent_run_id=parent_id, n_complete=len(complete),
+        n_pruned=sum(t.state == TrialState.PRUNED for t in trials),
+        n_failed=sum(t.state == TrialState.FAIL and not t.user_attrs.get(SURPLUS_ATTR)
+                     for t in trials),
+        best_trial_number=None if best is None else best.number,
+        best_value=None if best is None else best.value,
+        best_params={} if best is None else dict(best.params),
+        best_config_path=best_path, report=report,
+    )
+
+
+def write_best_config(spec: SweepSpec, best) -> Path:
+    """The best trial's composed train config, recomposed from its overrides (atomic write)."""
+    cfg = compose_train(spec, list(best.user_attrs.get(OVERRIDES_ATTR, [])))
+    folder = Path(spec.output_dir) / spec.study_name
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "best_config.yaml"
+    header = (f"# best trial {best.number} of study {spec.study_name}: "
+              f"{spec.metric} = {best.value:.6g}\n# params: {dict(best.params)}\n")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(header + OmegaConf.to_yaml(cfg))
+    os.replace(tmp, path)
+    return path

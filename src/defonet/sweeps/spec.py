@@ -1,0 +1,230 @@
+"""What a sweep is: a search space and study settings read from plain YAML (`conf/sweep/*.yaml`).
+
+A user edits the YAML, never the code: every parameter names the Hydra override it sets
+(`loss.alpha`, `optim.lr`, a config group such as `condition`), its kind and its range.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from defonet.errors import ConfigError
+
+#: The validation metric every sweep optimises unless its YAML says otherwise (lower is better).
+DEFAULT_METRIC = "val/deflection_error_vox"
+
+PARAM_KINDS = ("float", "int", "categorical")
+SAMPLERS = ("tpe", "grid", "random")
+PRUNERS = ("median", "none")
+
+#: `choices: critic_layers` expands to every layer the composed critic accepts the condition at.
+CRITIC_LAYERS = "critic_layers"
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One searched value. `name` is the Optuna parameter and, unless `override` says otherwise,
+    the Hydra override key it sets."""
+
+    name: str
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: tuple | str | None = None
+    override: str | None = None
+
+    def __post_init__(self) -> None:
+        where = f"sweep.params.{self.name}"
+        if self.kind not in PARAM_KINDS:
+            raise ConfigError(f"{where}.type={self.kind!r} is not one of {list(PARAM_KINDS)}")
+        if self.kind == "categorical":
+            if self.choices is None or (not isinstance(self.choices, str) and not self.choices):
+                raise ConfigError(f"{where}: a categorical parameter needs a non-empty `choices`")
+            if isinstance(self.choices, str) and self.choices != CRITIC_LAYERS:
+                raise ConfigError(
+                    f"{where}.choices={self.choices!r}: give a list or {CRITIC_LAYERS!r}"
+                )
+            return
+        if self.low is None or self.high is None:
+            raise ConfigError(f"{where}: a {self.kind} parameter needs `low` and `high`")
+        if not self.low < self.high:
+            raise ConfigError(f"{where}: low={self.low} must be below high={self.high}")
+        if self.log and self.low <= 0:
+            raise ConfigError(f"{where}: a log-scaled range needs low > 0, got {self.low}")
+
+    @property
+    def override_key(self) -> str:
+        return self.override or self.name
+
+    def suggest(self, trial, choices: Sequence | None = None):
+        """Ask the trial for a value (`choices` replaces a symbolic `choices` once resolved)."""
+        if self.kind == "float":
+            return trial.suggest_float(self.name, self.low, self.high, log=self.log, step=self.step)
+        if self.kind == "int":
+            step = int(self.step) if self.step else 1
+            return trial.suggest_int(self.name, int(self.low), int(self.high), step=step, log=self.log)
+        return trial.suggest_categorical(self.name, list(choices if choices is not None else self.choices))
+
+    def override_for(self, value) -> str:
+        return f"{self.override_key}={_override_value(value)}"
+
+
+def _override_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if value is None:
+        return "null"
+    return str(value)
+
+
+@dataclass(frozen=True)
+class PrunerSpec:
+    kind: str = "median"
+    n_startup_trials: int = 2
+    n_warmup_steps: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kind not in PRUNERS:
+            raise ConfigError(f"sweep.pruner.kind={self.kind!r} is not one of {list(PRUNERS)}")
+
+
+@dataclass(frozen=True)
+class ReportSpec:
+    """An aggregate over seeds: metrics grouped by the value of one parameter (the ablation)."""
+
+    group_by: str
+    name: str
+    dir: str = "reports"
+    metrics: tuple[str, ...] = (DEFAULT_METRIC, "test/deflection_error_vox", "test/iou")
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    study_name: str
+    storage: str = "sqlite:///optuna.db"
+    experiment: str | None = None
+    train_config: str = "train"
+    train_conf_dir: str | None = None
+    train_overrides: tuple[str, ...] = ()
+    params: tuple[ParamSpec, ...] = ()
+    sampler: str = "tpe"
+    seed: int = 0
+    n_trials: int | None = 10
+    timeout_s: float | None = None
+    direction: str = "minimize"
+    metric: str = DEFAULT_METRIC
+    pruner: PrunerSpec = field(default_factory=PrunerSpec)
+    output_dir: str = "outputs/sweeps"
+    test_metrics: bool = False
+    report: ReportSpec | None = None
+    tracking_uri: str | None = None
+    mlflow_experiment: str | None = None
+    heartbeat_interval_s: int = 30
+    grace_period_s: int = 120
+    max_retry: int = 2
+    train_fn: str = "defonet.training:train"
+    evaluate_fn: str = "defonet.sweeps.testeval:evaluate_test_split"
+
+    def __post_init__(self) -> None:
+        if not self.study_name or not str(self.study_name).strip():
+            raise ConfigError("sweep.study_name must be a non-empty string")
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"sweep.sampler={self.sampler!r} is not one of {list(SAMPLERS)}")
+        if self.direction not in ("minimize", "maximize"):
+            raise ConfigError(f"sweep.direction={self.direction!r} must be minimize or maximize")
+        if self.n_trials is not None and int(self.n_trials) < 1:
+            raise ConfigError(f"sweep.n_trials must be >= 1 or null, got {self.n_trials}")
+        if self.timeout_s is not None and not float(self.timeout_s) > 0:
+            raise ConfigError(f"sweep.timeout_s must be positive or null, got {self.timeout_s}")
+        if self.n_trials is None and self.timeout_s is None and self.sampler != "grid":
+            raise ConfigError("sweep: set n_trials or timeout_s (an open-ended sweep never stops)")
+        names = [p.name for p in self.params]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ConfigError(f"sweep.params: parameter {duplicates[0]!r} appears twice")
+        if self.sampler == "grid" and any(p.kind != "categorical" for p in self.params):
+            bad = next(p.name for p in self.params if p.kind != "categorical")
+            raise ConfigError(f"sweep.params.{bad}: the grid sampler needs categorical `choices`")
+        if self.report is not None and self.report.group_by not in names:
+            raise ConfigError(
+                f"sweep.report.group_by={self.report.group_by!r} is not a swept parameter {names}"
+            )
+        if ":" not in self.train_fn:
+            raise ConfigError(f"sweep.train_fn={self.train_fn!r} must look like 'module:function'")
+
+    def param(self, name: str) -> ParamSpec:
+        return next(p for p in self.params if p.name == name)
+
+    def grid_size(self, choices: Mapping[str, Sequence]) -> int:
+        return math.prod(len(choices[p.name]) for p in self.params)
+
+
+def _params_from(raw) -> tuple[ParamSpec, ...]:
+    """`params` is a mapping name → {type, low, high, log, step, choices, override}."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, Mapping):
+        raise ConfigError("sweep.params must be a mapping of parameter name to its range")
+    params = []
+    for name, body in raw.items():
+        if not isinstance(body, Mapping):
+            raise ConfigError(f"sweep.params.{name} must be a mapping with at least `type`")
+        unknown = set(body) - {"type", "low", "high", "log", "step", "choices", "override"}
+        if unknown:
+            raise ConfigError(f"sweep.params.{name}: unknown key {sorted(unknown)[0]!r}")
+        choices = body.get("choices")
+        if choices is not None and not isinstance(choices, str):
+            choices = tuple(choices)
+        params.append(ParamSpec(
+            name=str(name), kind=str(body.get("type", "categorical" if choices else "float")),
+            low=body.get("low"), high=body.get("high"), log=bool(body.get("log", False)),
+            step=body.get("step"), choices=choices, override=body.get("override"),
+        ))
+    return tuple(params)
+
+
+_KNOWN_KEYS = {
+    "name", "study_name", "storage", "experiment", "train_config", "train_conf_dir",
+    "train_overrides", "params", "sampler", "seed", "n_trials", "timeout_s", "direction", "metric",
+    "pruner", "output_dir", "test_metrics", "report", "tracking_uri", "mlflow_experiment",
+    "heartbeat_interval_s", "grace_period_s", "max_retry", "train_fn", "evaluate_fn",
+}
+
+
+def sweep_spec_from_config(cfg: DictConfig | Mapping) -> SweepSpec:
+    """Build a `SweepSpec` from the `sweep` node of `conf/sweep.yaml`; bad values → ConfigError."""
+    raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    unknown = set(raw) - _KNOWN_KEYS
+    if unknown:
+        raise ConfigError(f"sweep.{sorted(unknown)[0]} is not a sweep setting")
+    try:
+        pruner = PrunerSpec(**(raw.get("pruner") or {}))
+        report = raw.get("report")
+        report = None if not report else ReportSpec(
+            group_by=str(report["group_by"]), name=str(report.get("name", "ablation")),
+            dir=str(report.get("dir", "reports")),
+            metrics=tuple(report.get("metrics", ReportSpec.metrics)),
+        )
+    except (TypeError, KeyError) as exc:
+        raise ConfigError(f"sweep.pruner/report is malformed: {exc}") from None
+    values = {k: v for k, v in raw.items() if k not in ("params", "pruner", "report")}
+    values["train_overrides"] = tuple(str(o) for o in (values.get("train_overrides") or ()))
+    values.setdefault("name", values.get("study_name", "sweep"))
+    for key in ("seed", "heartbeat_interval_s", "grace_period_s", "max_retry"):
+        if key in values and values[key] is not None:
+            values[key] = int(values[key])
+    if values.get("n_trials") is not None:
+        values["n_trials"] = int(values["n_trials"])
+    if values.get("train_conf_dir") is not None:
+        values["train_conf_dir"] = str(Path(values["train_conf_dir"]))
+    return SweepSpec(params=_params_from(raw.get("params")), pruner=pruner, report=report, **values)

@@ -1,0 +1,68 @@
+"""Test-split metrics of one trial's checkpoint, for the ablation table.
+
+The same readout the training validation uses (`geometry.readout`): max deflection in voxels of
+the prediction vs the target, each against the undeformed body, plus IoU of the binary grids.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from defonet.errors import DataError
+
+
+def generator_path(cfg: DictConfig, result) -> Path:
+    """`generator.pt` of a trial: the returned checkpoint, or the one in its model folder."""
+    path = Path(result.checkpoint_path)
+    if path.suffix == ".pt" and path.is_file():
+        return path
+    for candidate in (path.parent / "generator.pt", path / "generator.pt",
+                      Path(str(OmegaConf.select(cfg, "paths.model_dir", default="."))) / "generator.pt"):
+        if candidate.is_file():
+            return candidate
+    raise DataError(f"no generator.pt next to the trial's checkpoint {path}")
+
+
+def iou(predicted: np.ndarray, target: np.ndarray) -> float:
+    union = np.logical_or(predicted, target).sum()
+    return float(np.logical_and(predicted, target).sum() / union) if union else 1.0
+
+
+def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict[str, float]:
+    """{"test/deflection_error_vox", "test/iou", "test/n"} on the dataset's test split."""
+    import torch
+
+    from defonet.data.dataset import open_dataset
+    from defonet.geometry.readout import max_deflection_voxels_torch
+    from defonet.models.checkpoint import load_generator
+
+    model = load_generator(generator_path(cfg, result))
+    dataset = open_dataset(str(cfg.data.path), expect_grid=model.grid)
+    indices = dataset.indices("test")
+    if not indices:
+        raise DataError(f"dataset {cfg.data.path} has no test split to evaluate")
+    kind = model.readout_kind
+    errors, ious = [], []
+    for start in range(0, len(indices), batch_size):
+        rows = [dataset.arrays(i) for i in indices[start:start + batch_size]]
+        inputs = np.stack([r["input"] for r in rows])
+        conditions = np.stack([r["condition"] for r in rows])
+        output = model.predict(inputs, conditions)
+        reference_key, target_key = (("undeformed_tsdf", "target_tsdf") if kind == "tsdf"
+                                     else ("undeformed_fraction", "target_fraction"))
+        reference = torch.from_numpy(np.stack([r[reference_key] for r in rows]))
+        target = torch.from_numpy(np.stack([r[target_key] for r in rows]))
+        predicted = max_deflection_voxels_torch(reference, torch.from_numpy(output), kind)
+        truth = max_deflection_voxels_torch(reference, target, kind)
+        errors.extend(torch.abs(predicted - truth).tolist())
+        occupied = model.occupancy(output)
+        ious.extend(iou(occupied[k], rows[k]["target_binary"]) for k in range(len(rows)))
+    finite = [e for e in errors if np.isfinite(e)]
+    return {
+        "test/deflection_error_vox": float(np.mean(finite)) if finite else float("nan"),
+        "test/iou": float(np.mean(ious)),
+        "test/n": float(len(indices)),
+    }

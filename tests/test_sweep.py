@@ -1,0 +1,202 @@
+"""Optuna sweeps logged to MLflow: TPE with pruning, failures, resume, the condition-layer ablation.
+
+Trials run a real (tiny) Lightning fit through `test_sweep_support.fake_train`, which has the
+contract's `train` signature and a known error bowl, so outcomes are predictable."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import optuna
+import pytest
+from mlflow.tracking import MlflowClient
+from optuna.trial import TrialState
+
+from defonet.errors import ConfigError, UserError
+from defonet.sweeps import run_sweep, sweep_from_overrides
+from test_sweep_support import FAKE_TRAIN_FN, fake_error, fresh_tracking_uri, write_fake_conf
+
+
+@pytest.fixture
+def stores(tmp_path):
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    return {
+        "tracking_uri": tracking_uri,
+        "storage": f"sqlite:///{tmp_path / 'optuna.db'}",
+        "conf": write_fake_conf(tmp_path, tracking_uri),
+        "out": tmp_path / "out",
+        "reports": tmp_path / "reports",
+    }
+
+
+def sweep_overrides(stores, sweep="tiny", **settings) -> list[str]:
+    values = {
+        "storage": stores["storage"], "train_conf_dir": str(stores["conf"]),
+        "train_fn": FAKE_TRAIN_FN, "output_dir": str(stores["out"]), "train_overrides": "[]",
+        "experiment": "null", "heartbeat_interval_s": 5, "grace_period_s": 10,
+    }
+    values.update(settings)
+    return [f"sweep={sweep}"] + [f"sweep.{k}={v}" for k, v in values.items()]
+
+
+def children_of(client, parent_id):
+    parent = client.get_run(parent_id)
+    runs = client.search_runs([parent.info.experiment_id],
+                              filter_string=f"tags.mlflow.parentRunId = '{parent_id}'")
+    return {int(r.data.tags["optuna.trial_number"]): r for r in runs}
+
+
+def test_tpe_sweep_logs_one_parent_and_a_child_per_trial_and_resumes(stores):
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=3))
+    first = run_sweep(spec)
+    client = MlflowClient(stores["tracking_uri"])
+    parent = client.get_run(first.parent_run_id)
+    assert parent.data.tags["defonet.role"] == "study" and parent.info.status == "FINISHED"
+    assert parent.data.tags["optuna.study_name"] == "tiny"
+
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    assert len(study.trials) == 3 and first.ran_here == [0, 1, 2]
+    children = children_of(client, first.parent_run_id)
+    assert sorted(children) == [0, 1, 2]
+    for trial in study.trials:
+        run = children[trial.number]
+        assert run.info.status != "RUNNING"
+        assert run.data.tags["optuna.state"] == trial.state.name
+        assert float(run.data.params["optuna.alpha"]) == pytest.approx(trial.params["alpha"])
+        if trial.state == TrialState.COMPLETE:
+            curve = client.get_metric_history(run.info.run_id, "val/deflection_error_vox")
+            # one point per epoch, falling, ending at the trial's objective
+            values = [m.value for m in sorted(curve, key=lambda m: m.step)]
+            assert len(values) == 3 and values == sorted(values, reverse=True)
+            assert values[-1] == pytest.approx(trial.value)
+
+    complete = [t for t in study.trials if t.state == TrialState.COMPLETE]
+    best = min(complete, key=lambda t: t.value)
+    assert first.best_trial_number == best.number
+    assert first.best_value == pytest.approx(fake_error(best.params["alpha"], 1, 0, 2))
+    # the best trial's composed config, on disk and on the parent run
+    text = first.best_config_path.read_text()
+    assert f"alpha: {best.params['alpha']}" in text
+    artifacts = [a.path for a in client.list_artifacts(first.parent_run_id)]
+    assert "best_config.yaml" in artifacts
+
+    # rerunning with a larger budget resumes the same study and parent run
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=5))
+    second = run_sweep(spec)
+    assert second.parent_run_id == first.parent_run_id
+    assert second.ran_here == [3, 4]
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    assert [t.number for t in study.trials] == [0, 1, 2, 3, 4]
+    assert sorted(children_of(client, first.parent_run_id)) == [0, 1, 2, 3, 4]
+    # and a finished study does nothing more
+    assert run_sweep(spec).ran_here == []
+
+
+def test_pruned_and_failed_trials_are_recorded_not_left_running(stores):
+    study = optuna.create_study(study_name="tiny", storage=stores["storage"])
+    for alpha in (0.7, 0.99, 0.15):  # good; worse than the median at epoch 0; diverges
+        study.enqueue_trial({"alpha": alpha, "lr": 1e-3})
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=3))
+    result = run_sweep(spec)
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    states = [t.state for t in study.trials]
+    assert states == [TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL]
+    assert (result.n_complete, result.n_pruned, result.n_failed) == (1, 1, 1)
+    assert "fake divergence" in study.trials[2].user_attrs["error"]
+    assert study.trials[1].last_step == 0  # stopped after its first validation
+
+    runs = children_of(MlflowClient(stores["tracking_uri"]), result.parent_run_id)
+    assert [runs[i].info.status for i in range(3)] == ["FINISHED", "KILLED", "FAILED"]
+    assert [runs[i].data.tags["optuna.state"] for i in range(3)] == ["COMPLETE", "PRUNED", "FAIL"]
+    assert "fake divergence" in runs[2].data.tags["optuna.error"]
+
+
+def test_seeded_tpe_repeats_its_suggestions(stores, tmp_path):
+    params = []
+    for name in ("a", "b"):
+        spec, _ = sweep_from_overrides(sweep_overrides(
+            stores, n_trials=2, study_name=name, storage=f"sqlite:///{tmp_path / name}.db",
+            train_overrides="['trainer.max_epochs=1']"))
+        run_sweep(spec)
+        study = optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path / name}.db")
+        params.append([t.params for t in study.trials])
+    assert params[0] == params[1] and params[0][0] != params[0][1]
+
+
+def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores):
+    spec, _ = sweep_from_overrides(sweep_overrides(
+        stores, sweep="condition_layer_ablation", train_overrides="['trainer.max_epochs=1']",
+        evaluate_fn="test_sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])}))
+    result = run_sweep(spec)
+    study = optuna.load_study(study_name=spec.study_name, storage=stores["storage"])
+    cells = sorted((t.params["condition_layer"], t.params["seed"]) for t in study.trials)
+    # every valid layer of a 2-conv critic (0, 1, 2) × seeds 0..2, each once
+    assert cells == [(layer, seed) for layer in (0, 1, 2) for seed in (0, 1, 2)]
+    assert all(t.state == TrialState.COMPLETE for t in study.trials)
+
+    report = json.loads((stores["reports"] / "ablation_condition_layer.json").read_text())
+    assert report["winner"] == "1" == result.report["winner"]
+    for layer in ("0", "1", "2"):
+        expected = [fake_error(0.5, int(layer), seed, 0) for seed in (0, 1, 2)]
+        stat = report["groups"][layer]["metrics"]["val/deflection_error_vox"]
+        assert stat["n"] == 3
+        assert stat["mean"] == pytest.approx(np.mean(expected))
+        assert stat["std"] == pytest.approx(np.std(expected, ddof=1))
+        test_stat = report["groups"][layer]["metrics"]["test/deflection_error_vox"]
+        assert test_stat["mean"] == pytest.approx(np.mean(expected) / 2 * (1 + 1 / 11) + 0.05)
+    # the bowl's layers 0 and 2 trail layer 1 by 0.6 (×2 at epoch 0), more than seeds spread
+    assert report["runner_up"] in ("0", "2") and report["within_spread"] is False
+    assert report["margin_to_runner_up"] == pytest.approx(0.6)
+    markdown = (stores["reports"] / "ablation_condition_layer.md").read_text()
+    assert "1 **(winner)**" in markdown and "±" in markdown
+    png = (stores["reports"] / "ablation_condition_layer.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+    client = MlflowClient(stores["tracking_uri"])
+    parent = client.get_run(result.parent_run_id)
+    artifacts = {a.path for a in client.list_artifacts(result.parent_run_id)}
+    assert {"ablation_condition_layer.json", "ablation_condition_layer.md",
+            "ablation_condition_layer.png", "best_config.yaml"} <= artifacts
+    assert parent.data.tags["ablation.winner.condition_layer"] == "1"
+    assert math.isclose(parent.data.metrics["ablation/1/val_deflection_error_vox_mean"],
+                        report["groups"]["1"]["metrics"]["val/deflection_error_vox"]["mean"])
+
+
+@pytest.mark.parametrize("override, culprit", [
+    ("sweep.sampler=annealing", "sweep.sampler"),
+    ("sweep.params.alpha.low=2.0", "sweep.params.alpha"),
+    ("sweep.params.alpha.override=loss.nope", "loss.nope"),
+    ("sweep.n_trials=0", "sweep.n_trials"),
+    ("sweep.storage=nosuchdb://x", "sweep.storage"),
+])
+def test_bad_sweep_settings_fail_early_naming_the_culprit(stores, override, culprit):
+    with pytest.raises(ConfigError, match=culprit.replace(".", r"\.")) as info:
+        spec, _ = sweep_from_overrides(sweep_overrides(stores) + [override])
+        run_sweep(spec)
+    assert "\n" not in str(info.value)
+    assert not stores["out"].exists()  # no trial started
+
+
+def test_a_sweep_whose_every_trial_fails_stops_with_one_line(tmp_path):
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    conf = write_fake_conf(tmp_path, tracking_uri, fail_below_alpha=2.0)  # every alpha diverges
+    stores = {"storage": f"sqlite:///{tmp_path / 'optuna.db'}", "conf": conf, "out": tmp_path / "out"}
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=10))
+    with pytest.raises(UserError, match="3 trials failed in a row.*fake divergence") as info:
+        run_sweep(spec)
+    assert "\n" not in str(info.value)
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    assert [t.state for t in study.trials] == [TrialState.FAIL] * 3
+    client = MlflowClient(tracking_uri)
+    parent_id = study.user_attrs["mlflow_parent_run_id"]
+    assert [r.info.status for r in children_of(client, parent_id).values()] == ["FAILED"] * 3
+
+
+def test_a_timeout_alone_bounds_the_sweep(stores):
+    spec, _ = sweep_from_overrides(sweep_overrides(
+        stores, n_trials="null", timeout_s=0.1, train_overrides="['trainer.max_epochs=1']"))
+    result = run_sweep(spec)
+    # no new trial starts after the timeout: the first trial takes longer than 0.1 s
+    assert result.ran_here == [0] and result.n_complete == 1

@@ -1,0 +1,89 @@
+"""The condition-layer ablation end to end with the real `defonet.training.train` (tiny 16³
+synthetic planks, one epoch per trial): every critic layer trains, each trial's `generator.pt`
+is evaluated on the test split, and the aggregate lands in the report and on MLflow."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import optuna
+from mlflow.tracking import MlflowClient
+from optuna.trial import TrialState
+
+from defonet.data.dataset import Sample, write_dataset
+from defonet.geometry.grid import GridSpec
+from defonet.sweeps import run_sweep, sweep_from_overrides
+from test_sweep_support import fresh_tracking_uri
+from test_train import FIELDS, PITCH_M, R, sag_profile_vox, slab_grids, top_view
+
+SPLITS = {"train": 12, "val": 4, "test": 4}
+
+
+def planks_dataset(path):
+    rng = np.random.default_rng(1)
+    und_fraction, und_binary, und_tsdf = slab_grids(np.zeros(R))
+    samples = []
+    splits = [name for name, count in SPLITS.items() for _ in range(count)]
+    for i, split in enumerate(splits):
+        material = ("plywood", "aluminium")[i % 2]
+        force_n = float(rng.choice([40.0, 80.0, 120.0]))
+        position = float(rng.choice([0.3, 0.5, 0.7]))
+        fraction, binary, tsdf = slab_grids(sag_profile_vox(material, force_n, position))
+        samples.append(Sample(
+            name=f"p{i:03d}", split=split, input_occupancy=top_view(und_binary),
+            target_fraction=fraction, target_binary=binary, undeformed_fraction=und_fraction,
+            undeformed_binary=und_binary, target_tsdf=tsdf, undeformed_tsdf=und_tsdf,
+            condition={"material": material, "force_n": force_n,
+                       "load_position_m": position * 12 * PITCH_M},
+            meta={"scene": "synthetic"},
+        ))
+    return write_dataset(path, samples, GridSpec(R, (0.0, 0.0, 0.0), PITCH_M), FIELDS)
+
+
+def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
+    data = planks_dataset(tmp_path / "planks")
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    train_overrides = [
+        f"data.path={data}", f"logger.tracking_uri={tracking_uri}",
+        f"logger.artifact_location={tmp_path / 'mlartifacts'}", "model.resolution=16",
+        "model.generator.channels=[8,16]", "model.generator.latent_dim=32",
+        "model.critic.channels=[8,16]", "trainer.max_epochs=1", "trainer.threads=1",
+        "data.batch_size=4", "image_every_n_epochs=0",
+    ]
+    listed = ",".join(f"'{o}'" for o in train_overrides)
+    spec, _ = sweep_from_overrides([
+        "sweep=condition_layer_ablation", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
+        f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
+        f"sweep.train_overrides=[{listed}]", "sweep.params.seed.choices=[0]",
+    ])
+    result = run_sweep(spec)
+
+    study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
+    assert sorted(t.params["condition_layer"] for t in study.trials) == [0, 1, 2]
+    assert all(t.state == TrialState.COMPLETE for t in study.trials)
+    for trial in study.trials:
+        assert trial.value >= 0 and np.isfinite(trial.value)
+        assert 0.0 <= trial.user_attrs["test/iou"] <= 1.0
+        assert trial.user_attrs["test/n"] == SPLITS["test"]
+        checkpoint = tmp_path / "sweeps" / spec.study_name / f"trial_{trial.number:04d}" / "generator.pt"
+        assert checkpoint.is_file()
+
+    report = json.loads((tmp_path / "reports" / "ablation_condition_layer.json").read_text())
+    means = {k: g["metrics"]["val/deflection_error_vox"]["mean"] for k, g in report["groups"].items()}
+    assert report["winner"] == min(means, key=means.get)
+    assert {"test/deflection_error_vox", "test/iou"} <= set(report["groups"]["1"]["metrics"])
+
+    client = MlflowClient(tracking_uri)
+    parent = client.get_run(result.parent_run_id)
+    assert parent.info.status == "FINISHED"
+    children = client.search_runs([parent.info.experiment_id],
+                                  filter_string=f"tags.mlflow.parentRunId = '{result.parent_run_id}'")
+    assert len(children) == 3
+    for run in children:
+        assert run.info.status == "FINISHED" and run.data.tags["optuna.state"] == "COMPLETE"
+        assert "val/deflection_error_vox" in run.data.metrics and "test/iou" in run.data.metrics
+        # the trial's suggestion reached the composed train config that the run logged
+        layer = run.data.params["optuna.condition_layer"]
+        logged = {k: v for k, v in run.data.params.items() if k.endswith("condition_layer")}
+        assert layer in logged.values() and len(logged) >= 2
