@@ -1,0 +1,153 @@
+"""FEM + dataset-sample benchmark: seconds per sample, unknowns, accuracy vs closed form.
+
+    python benchmarks/bench_fem.py [--reps 5] [--json out.json]
+
+Per scene it times, on ONE core (BLAS limited to one thread, one process): the FEM solve (for
+planks both the first solve, which assembles and factorises, and a repeat, which reuses the
+factorisation as a dataset's later samples of the same plank do), the
+voxelisation of the deformed body and the synthetic depth view, i.e. one dataset sample end to
+end (the undeformed body's grids are memoised per dataset, so they are not counted). Both wall
+and CPU seconds are reported: on a shared machine CPU seconds are the fairer figure. Accuracy:
+bridges against Euler–Bernoulli (full-width strip load), foam against Steinbrenner's layered
+Boussinesq estimate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from defonet.config import compose  # noqa: E402
+from defonet.data import simulate as sim  # noqa: E402
+from defonet.geometry.voxelize import voxelize_mesh  # noqa: E402
+from defonet.physics import beam  # noqa: E402
+from defonet.physics.fem import solve  # noqa: E402
+from defonet.physics.indentation import layered_centre_sink_m  # noqa: E402
+from defonet.physics.loads import robot_weight_n, wheel_force_n  # noqa: E402
+from defonet.physics.scenes import BridgeScene, FoamScene  # noqa: E402
+
+
+def timed(fn, reps: int):
+    walls, cpus, result = [], [], None
+    for _ in range(reps):
+        w0, c0 = time.perf_counter(), time.process_time()
+        result = fn()
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return result, statistics.median(walls), statistics.median(cpus)
+
+
+def bench_dataset_sample(dataset: str, scene, reps: int) -> dict:
+    cfg = sim._plain(compose("simulate", [f"dataset={dataset}"]))["dataset"]
+    grid, view = sim.grid_from_config(cfg), sim.view_from_config(cfg)
+    from defonet.physics import fem
+
+    def cold_solve():
+        fem._plank_factorisation.cache_clear()  # include assembly + LU factorisation
+        return solve(scene)
+
+    _, cold_wall, cold_cpu = timed(cold_solve, max(1, reps // 2))
+    solution, fem_wall, fem_cpu = timed(lambda: solve(scene), reps)
+    _, vox_wall, vox_cpu = timed(lambda: voxelize_mesh(solution.deformed_mesh, grid, 3.0), reps)
+    _, view_wall, view_cpu = timed(
+        lambda: sim.synthetic_view_occupancy(scene, grid, view, noise_seed=0), reps)
+    return {"dataset": dataset, "unknowns": solution.n_unknowns, "fem_cold_s": cold_wall,
+            "fem_cold_cpu_s": cold_cpu,
+            "fem_s": fem_wall, "fem_cpu_s": fem_cpu, "voxelise_s": vox_wall,
+            "voxelise_cpu_s": vox_cpu, "view_s": view_wall, "view_cpu_s": view_cpu,
+            "sample_s": fem_wall + vox_wall + view_wall,
+            "sample_cpu_s": fem_cpu + vox_cpu + view_cpu,
+            "max_deflection_m": solution.max_deflection_m,
+            "max_deflection_voxels": solution.max_deflection_m / grid.pitch_m}
+
+
+def beam_accuracy() -> list[dict]:
+    rows = []
+    for length, position, material, thickness in [(0.6, 0.1, "plywood", 0.006),
+                                                   (0.6, 0.3, "plywood", 0.006),
+                                                   (0.6, 0.3, "aluminium", 0.005),
+                                                   (1.3, 0.65, "plywood", 0.008)]:
+        scene = BridgeScene(length, 0.3, thickness, material, robot_weight_n(5.0), position,
+                            load_patch_m=(0.04, 0.3))
+        solution = solve(scene)
+        expected, x_expected = beam.max_deflection_m(
+            length, scene.force_n, position, scene.material.youngs_modulus_pa,
+            scene.second_moment_m4, patch_length_m=0.04)
+        rows.append({"case": f"{material} {thickness * 1e3:.0f} mm, L={length} m, a={position} m",
+                     "fem_m": solution.max_deflection_m, "beam_m": expected,
+                     "error_pct": 100 * (solution.max_deflection_m / expected - 1),
+                     "x_fem_m": solution.max_deflection_x_m, "x_beam_m": x_expected})
+    return rows
+
+
+def foam_accuracy() -> list[dict]:
+    rows = []
+    for wheel in ("castor", "side"):
+        for payload in (0.0, 5.0):
+            force = wheel_force_n(wheel, payload)
+            scene = FoamScene(0.4, 0.4, 0.08, "pu_foam_soft", force, 0.2, wheel=wheel)
+            solution = solve(scene)
+            estimate = layered_centre_sink_m(force, scene.load_patch_m, 0.08,
+                                             scene.material.youngs_modulus_pa,
+                                             scene.material.poisson_ratio)
+            rows.append({"case": f"{wheel} wheel, payload {payload:g} kg ({force:.1f} N)",
+                         "fem_m": solution.max_deflection_m, "estimate_m": estimate,
+                         "error_pct": 100 * (solution.max_deflection_m / estimate - 1)})
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        solve(BridgeScene(0.6, 0.3, 0.006, "plywood", 100.0, 0.3))  # warm caches / imports
+        samples = [
+            bench_dataset_sample("bridge", BridgeScene(0.6, 0.3, 0.006, "plywood",
+                                                       robot_weight_n(5.0), 0.3), args.reps),
+            bench_dataset_sample("generalisation", BridgeScene(1.3, 0.3, 0.008, "plywood",
+                                                               robot_weight_n(5.0), 0.65),
+                                 args.reps),
+            bench_dataset_sample("foam", FoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
+                                                   wheel_force_n("castor", 5.0), 0.2,
+                                                   wheel="castor"), max(1, args.reps // 2)),
+            bench_dataset_sample("foam", FoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
+                                                   wheel_force_n("side", 5.0), 0.2,
+                                                   wheel="side"), max(1, args.reps // 2)),
+        ]
+        beams, foams = beam_accuracy(), foam_accuracy()
+    print("| dataset | unknowns | FEM first s (cpu) | FEM s (cpu) | voxelise s (cpu) | view s (cpu) "
+          "| sample s (cpu) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in samples:
+        print(f"| {r['dataset']} | {r['unknowns']} | {r['fem_cold_s']:.3f} ({r['fem_cold_cpu_s']:.3f})"
+              f" | {r['fem_s']:.3f} ({r['fem_cpu_s']:.3f}) | "
+              f"{r['voxelise_s']:.3f} ({r['voxelise_cpu_s']:.3f}) | {r['view_s']:.3f} "
+              f"({r['view_cpu_s']:.3f}) | {r['sample_s']:.3f} ({r['sample_cpu_s']:.3f}) |")
+    print("\n| bridge case (robot + 5 kg, full-width strip) | FEM mm | beam mm | error % |")
+    print("|---|---|---|---|")
+    for r in beams:
+        print(f"| {r['case']} | {r['fem_m'] * 1e3:.3f} | {r['beam_m'] * 1e3:.3f} | "
+              f"{r['error_pct']:+.2f} |")
+    print("\n| foam case (soft PU, 8 cm) | FEM mm | layered Boussinesq mm | error % |")
+    print("|---|---|---|---|")
+    for r in foams:
+        print(f"| {r['case']} | {r['fem_m'] * 1e3:.2f} | {r['estimate_m'] * 1e3:.2f} | "
+              f"{r['error_pct']:+.2f} |")
+    if args.json:
+        args.json.write_text(json.dumps({"samples": samples, "beam": beams, "foam": foams},
+                                        indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

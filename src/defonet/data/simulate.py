@@ -1,0 +1,530 @@
+"""Simulated datasets: scene sampling → FEM → voxel grids + one synthetic depth view.
+
+Each sample pairs a *partial* input grid, made from one synthetic Kinect view of the UNDEFORMED
+body (the same render → noise → back-project path a real depth image takes), with the full
+deformed body voxelised three ways (fraction, binary, TSDF) and the FEM's continuous truth.
+
+Determinism: every random choice (scene parameters, split, noise seed) is drawn up front in the
+main process from one generator seeded by `seed`, so the parallel workers only compute. With
+`record_timings: false` the same config and seed give byte-identical folders; with timings on,
+only the `fem_seconds`/`sample_seconds` values in the manifest differ between runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import platform
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.errors import ConfigError, DataError
+from defonet.geometry.grid import GridSpec
+from defonet.physics.beam import max_deflection_m as beam_max_deflection_m
+from defonet.physics.fem import Solution, single_blas_thread, solve
+from defonet.physics.loads import (
+    GRAVITY_M_S2,
+    TURTLEBOT2_MASS_KG,
+    robot_weight_n,
+    wheel_force_n,
+)
+from defonet.physics.materials import get_material
+from defonet.physics.scenes import BridgeScene, FoamScene
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "val", "test")
+#: Strain beyond which linear elasticity stops describing foam well (DESIGN §4).
+LINEAR_STRAIN_LIMIT = 0.2
+
+
+@dataclass
+class SampleSpec:
+    """Everything one worker needs to produce one sample (all drawn up front)."""
+
+    name: str
+    split: str
+    scene: BridgeScene | FoamScene
+    payload_kg: float | None
+    noise_seed: int
+    robot_case: bool = False
+    extra_meta: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """Synthetic depth camera, placed relative to the centre of the body's top face."""
+
+    offset_m: tuple[float, float, float]
+    target_offset_m: tuple[float, float, float]
+    width_px: int
+    height_px: int
+    noise: dict | None  # KinectNoise keyword arguments, or None for a noiseless view
+
+
+# --- configuration ------------------------------------------------------------------------
+
+def _plain(cfg) -> dict:
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(cfg, DictConfig):
+            return OmegaConf.to_container(cfg, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        pass
+    return dict(cfg)
+
+
+def _get(cfg: dict, key: str, where: str = "dataset"):
+    if key not in cfg:
+        raise ConfigError(f"{where}.{key} is missing")
+    return cfg[key]
+
+
+def _range(cfg: dict, key: str, where: str) -> tuple[float, float]:
+    value = _get(cfg, key, where)
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or float(value[0]) > float(value[1]):
+        raise ConfigError(f"{where}.{key} must be [low, high] with low <= high, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+def grid_from_config(cfg: dict) -> GridSpec:
+    grid = _get(cfg, "grid")
+    try:
+        return GridSpec(int(grid["resolution"]), tuple(grid["origin_m"]), float(grid["pitch_m"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"dataset.grid is malformed: {exc!r}") from None
+
+
+def view_from_config(cfg: dict) -> ViewConfig:
+    cam = _get(cfg, "camera")
+    noise = cfg.get("noise") or {}
+    enabled = bool(noise.get("enabled", False))
+    params = {k: v for k, v in noise.items() if k != "enabled"}
+    try:
+        return ViewConfig(tuple(float(v) for v in cam["offset_m"]),
+                          tuple(float(v) for v in cam.get("target_offset_m", (0.0, 0.0, 0.0))),
+                          int(cam.get("width_px", 320)), int(cam.get("height_px", 240)),
+                          params if enabled else None)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"dataset.camera is malformed: {exc!r}") from None
+
+
+def condition_fields(cfg: dict) -> list[ConditionField]:
+    fields = [
+        ConditionField("material", "categorical", categories=tuple(_get(cfg, "materials"))),
+        ConditionField("force_n", "continuous", "N"),
+        ConditionField("load_position_m", "continuous", "m"),
+    ]
+    if _get(cfg, "scene") == "foam":
+        fields.append(ConditionField("wheel", "categorical", categories=tuple(_get(cfg, "wheels"))))
+    return fields
+
+
+# --- sampling (main process, deterministic) -------------------------------------------------
+
+def plan_samples(cfg: dict, seed: int) -> list[SampleSpec]:
+    """Draw every sample's scene, split and noise seed from `seed` (no simulation yet)."""
+    scene_kind = _get(cfg, "scene")
+    if scene_kind not in ("bridge", "foam"):
+        raise ConfigError(f"dataset.scene must be 'bridge' or 'foam', got {scene_kind!r}")
+    for name in _get(cfg, "materials"):
+        get_material(name)
+    n_samples = int(_get(cfg, "n_samples"))
+    if n_samples < 1:
+        raise ConfigError(f"dataset.n_samples must be >= 1, got {n_samples}")
+    rng = np.random.default_rng(seed)
+    cases = _fixed_cases(cfg, scene_kind)
+    if len(cases) > n_samples:
+        raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {len(cases)} fixed cases")
+    randoms = [_random_case(cfg, scene_kind, rng) for _ in range(n_samples - len(cases))]
+    splits = _assign_splits(cfg, randoms, rng)
+    labelled = [(case, case["split"]) for case in cases] + list(zip(randoms, splits))
+    prefix = cfg.get("name", scene_kind)
+    specs = [_spec(cfg, scene_kind, f"{prefix}-{i:05d}", split, case,
+                   int(rng.integers(0, 2**31 - 1)))
+             for i, (case, split) in enumerate(labelled)]
+    _check_categories(cfg, specs)
+    return specs
+
+
+def _check_categories(cfg: dict, specs: list[SampleSpec]) -> None:
+    """Every sample's categorical condition must be one of the dataset's declared categories."""
+    for spec in specs:
+        if spec.scene.material.name not in cfg["materials"]:
+            raise ConfigError(f"dataset.cases: material {spec.scene.material.name!r} is not in "
+                              f"dataset.materials {list(cfg['materials'])}")
+        if spec.scene.kind == "foam" and spec.scene.wheel not in cfg["wheels"]:
+            raise ConfigError(f"dataset.cases: wheel {spec.scene.wheel!r} is not in "
+                              f"dataset.wheels {list(cfg['wheels'])}")
+
+
+def _fixed_cases(cfg: dict, scene_kind: str) -> list[dict]:
+    """The paper's robot cases (e.g. Table I), always present, in their configured split."""
+    block = cfg.get("cases") or {}
+    if not block:
+        return []
+    split = block.get("split", "test")
+    if split not in SPLITS:
+        raise ConfigError(f"dataset.cases.split must be one of {SPLITS}, got {split!r}")
+    cases = []
+    lengths = block.get("length_m") or [None]
+    for material in block.get("materials", cfg["materials"]):
+        for length in lengths:
+            for payload in block.get("payload_kg", [0.0]):
+                for position in block.get("load_position_m", ["midspan"]):
+                    for wheel in (block.get("wheels", cfg.get("wheels", ["side"]))
+                                  if scene_kind == "foam" else [None]):
+                        cases.append({"material": material, "length_m": length,
+                                      "payload_kg": float(payload), "position": position,
+                                      "wheel": wheel, "robot_case": True, "split": split})
+    return cases
+
+
+def _random_case(cfg: dict, scene_kind: str, rng: np.random.Generator) -> dict:
+    body = _get(cfg, "body")
+    load = _get(cfg, "load")
+    material = str(rng.choice(list(cfg["materials"])))
+    lengths = body.get("length_m")
+    length = float(rng.choice(lengths)) if isinstance(lengths, (list, tuple)) else lengths
+    low, high = _range(load, "force_n", "dataset.load")
+    force = float(rng.uniform(low, high))
+    position_cfg = load.get("load_position_m", "midspan")
+    if position_cfg == "midspan":
+        position = "midspan"
+    else:
+        lo, hi = _range(load, "load_position_m", "dataset.load")
+        position = float(rng.uniform(lo, hi))
+    wheel = str(rng.choice(list(cfg["wheels"]))) if scene_kind == "foam" else None
+    return {"material": material, "length_m": length, "force_n": force, "position": position,
+            "wheel": wheel, "robot_case": False}
+
+
+def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> list[str]:
+    val_fraction = float(cfg.get("val_fraction", 0.15))
+    test_fraction = float(cfg.get("test_fraction", 0.15))
+    if not (0 <= val_fraction < 1 and 0 <= test_fraction < 1 and val_fraction + test_fraction < 1):
+        raise ConfigError(
+            f"dataset.val_fraction={val_fraction} and test_fraction={test_fraction} must be in "
+            "[0, 1) and sum below 1"
+        )
+    held_out = [float(v) for v in cfg.get("test_length_m") or []]
+    splits = [""] * len(cases)
+    free = []
+    for i, case in enumerate(cases):
+        if held_out and any(abs(case["length_m"] - h) < 1e-9 for h in held_out):
+            splits[i] = "test"
+        else:
+            free.append(i)
+    order = rng.permutation(len(free))
+    n_val = int(round(val_fraction * len(free)))
+    # With held-out lengths the test split is those lengths only (generalisation, paper §IV-C).
+    n_test = 0 if held_out else int(round(test_fraction * len(free)))
+    for rank, j in enumerate(order):
+        splits[free[j]] = "val" if rank < n_val else ("test" if rank < n_val + n_test else "train")
+    return splits
+
+
+def _spec(cfg: dict, scene_kind: str, name: str, split: str, case: dict, noise_seed: int
+          ) -> SampleSpec:
+    body = cfg["body"]
+    load = cfg.get("load") or {}
+    material = case["material"]
+    payload = case.get("payload_kg")
+    # Optional mesh settings (BridgeScene: elements_along/across; FoamScene: fine/coarse step).
+    mesh = dict(cfg.get("fem") or {})
+    if scene_kind == "bridge":
+        length = float(case["length_m"] if case["length_m"] is not None else _first(body["length_m"]))
+        thickness = _thickness(body, material)
+        force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
+        position = length / 2 if case["position"] == "midspan" else float(case["position"])
+        scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
+                            load_patch_m=tuple(load.get("patch_m", (0.04, 0.23))), **mesh)
+    else:
+        wheel = case["wheel"]
+        length = float(_first(body["length_m"]))
+        force = wheel_force_n(wheel, payload) if case.get("force_n") is None else case["force_n"]
+        position = length / 2 if case["position"] == "midspan" else float(case["position"])
+        scene = FoamScene(length, float(body["width_m"]), _thickness(body, material), material,
+                          force, position, wheel=wheel, **mesh)
+    if payload is None:
+        # Random samples: the payload a Turtlebot 2 would need for this force (robot-equivalent).
+        share = 1.0 if scene_kind == "bridge" else wheel_force_n(case["wheel"], 0.0) / robot_weight_n(0.0)
+        payload = force / share / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
+    return SampleSpec(name, split, scene, float(payload), noise_seed, bool(case["robot_case"]))
+
+
+def _first(value):
+    return value[0] if isinstance(value, (list, tuple)) else value
+
+
+def _thickness(body: dict, material: str) -> float:
+    thickness = body["thickness_m"]
+    if isinstance(thickness, dict):
+        if material not in thickness:
+            raise ConfigError(f"dataset.body.thickness_m has no entry for material {material!r}")
+        return float(thickness[material])
+    return float(thickness)
+
+
+def check_fits_grid(specs: list[SampleSpec], grid: GridSpec, margin_voxels: float = 1.0) -> None:
+    """Refuse a dataset whose undeformed bodies (plus room below for the sag) leave the grid."""
+    room = np.array([0.0, 0.0, margin_voxels * grid.pitch_m])
+    for spec in specs:
+        lower, upper = spec.scene.bounds_m()
+        if not grid.contains(lower - room, upper):
+            raise ConfigError(
+                f"dataset.grid: the {spec.scene.kind} of sample {spec.name} spans "
+                f"{np.round(lower, 4).tolist()}..{np.round(upper, 4).tolist()} m, outside the grid "
+                f"{np.round(grid.origin_m, 4).tolist()}..{np.round(grid.upper_m, 4).tolist()} m"
+            )
+
+
+# --- one sample (worker) --------------------------------------------------------------------
+
+def simulate_sample(spec: SampleSpec, grid: GridSpec, view: ViewConfig, truncation_voxels: float,
+                    record_timings: bool = True) -> Sample:
+    """FEM-solve one scene and turn it into a training `Sample`."""
+    # One BLAS thread in every process (main or joblib worker), so results do not depend on
+    # how many threads a BLAS call happened to split over: part of the byte-identity promise.
+    with single_blas_thread():
+        return _simulate_sample(spec, grid, view, truncation_voxels, record_timings)
+
+
+def _simulate_sample(spec: SampleSpec, grid: GridSpec, view: ViewConfig, truncation_voxels: float,
+                     record_timings: bool) -> Sample:
+    from defonet.geometry.voxelize import voxelize_mesh
+
+    start = time.perf_counter()
+    solution = solve(spec.scene)
+    _check_deformed_inside(spec, solution, grid)
+    target = voxelize_mesh(solution.deformed_mesh, grid, truncation_voxels)
+    lower, upper = spec.scene.bounds_m()
+    undeformed = undeformed_grids(tuple(lower), tuple(upper), grid, truncation_voxels)
+    partial = synthetic_view_occupancy(spec.scene, grid, view, spec.noise_seed)
+    meta = sample_meta(spec, solution, grid)
+    meta["fem_seconds"] = round(solution.seconds, 4) if record_timings else None
+    meta["sample_seconds"] = round(time.perf_counter() - start, 4) if record_timings else None
+    scene = spec.scene
+    condition: dict[str, float | str] = {"material": scene.material.name,
+                                         "force_n": float(scene.force_n),
+                                         "load_position_m": float(scene.load_position_m)}
+    if scene.kind == "foam":
+        condition["wheel"] = scene.wheel
+    return Sample(
+        name=spec.name, split=spec.split, input_occupancy=partial,
+        target_fraction=target.fraction, target_binary=target.binary,
+        undeformed_fraction=undeformed.fraction, undeformed_binary=undeformed.binary,
+        condition=condition, target_tsdf=target.tsdf, undeformed_tsdf=undeformed.tsdf, meta=meta,
+    )
+
+
+@lru_cache(maxsize=16)
+def undeformed_grids(lower_m: tuple, upper_m: tuple, grid: GridSpec, truncation_voxels: float):
+    """Voxel grids of an unloaded box body; memoised, as a dataset has few distinct bodies."""
+    from defonet.geometry.voxelize import voxelize_mesh
+    from defonet.physics.scenes import box_mesh
+
+    return voxelize_mesh(box_mesh(lower_m, upper_m), grid, truncation_voxels)
+
+
+def camera_for_scene(scene, view: ViewConfig):
+    from defonet.geometry.camera import PinholeCamera
+
+    lower, upper = scene.bounds_m()
+    top_centre = np.array([(lower[0] + upper[0]) / 2, (lower[1] + upper[1]) / 2, upper[2]])
+    return PinholeCamera.kinect(top_centre + np.asarray(view.offset_m),
+                                top_centre + np.asarray(view.target_offset_m),
+                                width_px=view.width_px, height_px=view.height_px)
+
+
+def synthetic_view_occupancy(scene, grid: GridSpec, view: ViewConfig, noise_seed: int) -> np.ndarray:
+    from defonet.geometry.depth import KinectNoise, partial_view_occupancy
+
+    noise = KinectNoise(seed=noise_seed, **view.noise) if view.noise is not None else None
+    return partial_view_occupancy(scene.undeformed_mesh(), camera_for_scene(scene, view), grid,
+                                  noise=noise)
+
+
+def _check_deformed_inside(spec: SampleSpec, solution: Solution, grid: GridSpec) -> None:
+    lower, upper = solution.deformed_mesh.bounds
+    if not grid.contains(lower, upper):
+        raise DataError(
+            f"sample {spec.name}: the deformed {spec.scene.kind} (down to z = {lower[2]:.4f} m) "
+            "leaves the grid; enlarge dataset.grid or lower dataset.load.force_n"
+        )
+
+
+def sample_meta(spec: SampleSpec, solution: Solution, grid: GridSpec) -> dict:
+    scene = spec.scene
+    material = scene.material
+    meta = {
+        "scene": scene.kind,
+        "material": material.name,
+        "force_n": float(scene.force_n),
+        "payload_kg": round(float(spec.payload_kg), 6),
+        "robot_case": spec.robot_case,
+        "load_position_m": float(scene.load_position_m),
+        "load_patch_m": list(scene.load_patch_m),
+        "width_m": float(scene.width_m),
+        "thickness_m": float(scene.thickness_m),
+        "youngs_modulus_pa": float(material.youngs_modulus_pa),
+        "poisson_ratio": float(material.poisson_ratio),
+        "max_deflection_m": float(solution.max_deflection_m),
+        "max_deflection_x_m": float(solution.max_deflection_x_m),
+        "max_deflection_y_m": float(solution.max_deflection_y_m),
+        "max_deflection_voxels": float(solution.max_deflection_m / grid.pitch_m),
+        "n_unknowns": int(solution.n_unknowns),
+        "max_strain": round(float(solution.max_strain), 6),
+        "noise_seed": int(spec.noise_seed),
+        "profile_x_m": [round(float(v), 6) for v in solution.profile_x_m],
+        "profile_m": [round(float(v), 8) for v in solution.profile_m],
+    }
+    if scene.kind == "bridge":
+        beam_m, beam_x_m = beam_max_deflection_m(
+            scene.length_m, scene.force_n, scene.load_position_m, material.youngs_modulus_pa,
+            scene.second_moment_m4, patch_length_m=scene.load_patch_m[0])
+        meta.update(length_m=float(scene.length_m), second_moment_m4=float(scene.second_moment_m4),
+                    beam_max_deflection_m=beam_m, beam_max_deflection_x_m=beam_x_m)
+    else:
+        meta.update(length_m=float(scene.length_m), wheel=scene.wheel)
+    meta.update(spec.extra_meta)
+    return meta
+
+
+# --- the dataset ----------------------------------------------------------------------------
+
+def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite: bool = False,
+                     progress: bool = True) -> Path:
+    """Simulate the dataset described by `dataset_cfg` into `out_dir` (atomically)."""
+    cfg = _plain(dataset_cfg)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise DataError(f"dataset folder already exists: {out_dir} (pass overwrite=true to replace)")
+    if int(n_jobs) == 0:
+        raise ConfigError("n_jobs must be non-zero (-1 = all cores)")
+    grid = grid_from_config(cfg)
+    view = view_from_config(cfg)
+    truncation = float(cfg.get("truncation_voxels", 3.0))
+    if not truncation > 0:
+        raise ConfigError(f"dataset.truncation_voxels must be positive, got {truncation!r}")
+    record_timings = bool(cfg.get("record_timings", True))
+    specs = plan_samples(cfg, int(seed))
+    check_fits_grid(specs, grid)
+    fields = condition_fields(cfg)
+    summary = _SummaryCollector(grid)
+    start = time.perf_counter()
+    samples = _run_parallel(specs, grid, view, truncation, record_timings, int(n_jobs), progress)
+    path = write_dataset(out_dir, summary.watch(samples), grid, fields,
+                         provenance=_provenance(cfg, seed, record_timings),
+                         samples_per_shard=int(cfg.get("samples_per_shard", 64)),
+                         overwrite=overwrite)
+    report = summary.report(time.perf_counter() - start, n_jobs)
+    for line in report.splitlines():
+        log.info(line)
+    return path
+
+
+def _run_parallel(specs, grid, view, truncation, record_timings, n_jobs, progress):
+    """Samples in `specs` order; parallel over processes when n_jobs != 1."""
+    if n_jobs == 1:
+        results = (simulate_sample(s, grid, view, truncation, record_timings) for s in specs)
+    else:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(
+            delayed(simulate_sample)(s, grid, view, truncation, record_timings) for s in specs)
+    if not progress:
+        yield from results
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("simulating"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TimeRemainingColumn())
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task("simulate", total=len(specs))
+        for sample in results:
+            bar.advance(task)
+            yield sample
+
+
+class _SummaryCollector:
+    """Counts and deflection statistics gathered while samples stream to disk."""
+
+    def __init__(self, grid: GridSpec):
+        self.grid = grid
+        self.metas: list[dict] = []
+        self.splits: list[str] = []
+
+    def watch(self, samples):
+        for sample in samples:
+            self.metas.append(sample.meta)
+            self.splits.append(sample.split)
+            yield sample
+
+    def report(self, seconds: float, n_jobs: int) -> str:
+        return summarise(self.metas, self.splits, self.grid, seconds, n_jobs)
+
+
+def summarise(metas: list[dict], splits: list[str], grid: GridSpec, seconds: float | None = None,
+              n_jobs: int = 1) -> str:
+    """A short text summary: counts per split, deflection distribution, seconds per sample."""
+    counts = {s: splits.count(s) for s in SPLITS if s in splits}
+    deflection_m = np.array([m["max_deflection_m"] for m in metas])
+    voxels = deflection_m / grid.pitch_m
+    hist, edges = np.histogram(voxels, bins=np.arange(0, max(6, int(np.ceil(voxels.max())) + 1)))
+    lines = [
+        f"samples: {len(metas)} ({', '.join(f'{k} {v}' for k, v in counts.items())})",
+        f"max deflection: {deflection_m.min():.4f}..{deflection_m.max():.4f} m = "
+        f"{voxels.min():.2f}..{voxels.max():.2f} voxels (pitch {grid.pitch_m} m)",
+        "voxels histogram: " + ", ".join(
+            f"[{int(edges[i])},{int(edges[i + 1])}): {int(h)}" for i, h in enumerate(hist)),
+    ]
+    strains = np.array([m.get("max_strain", 0.0) for m in metas])
+    beyond = int(np.sum(strains > LINEAR_STRAIN_LIMIT))
+    lines.append(f"max strain: {strains.max():.3f}; {beyond} of {len(metas)} samples beyond "
+                 f"{LINEAR_STRAIN_LIMIT:.0%} (linear elasticity is an approximation there)")
+    fem = [m["fem_seconds"] for m in metas if m.get("fem_seconds") is not None]
+    per_sample = [m["sample_seconds"] for m in metas if m.get("sample_seconds") is not None]
+    if fem:
+        lines.append(f"seconds per sample (one worker): FEM {np.mean(fem):.3f}, end to end "
+                     f"{np.mean(per_sample):.3f}; unknowns {int(np.mean([m['n_unknowns'] for m in metas]))}")
+    if seconds is not None:
+        lines.append(f"wall time {seconds:.1f} s with n_jobs={n_jobs} "
+                     f"({seconds / max(1, len(metas)):.3f} s per sample)")
+    return "\n".join(lines)
+
+
+def _provenance(cfg: dict, seed: int, record_timings: bool) -> dict:
+    import scipy
+    import skfem
+    import trimesh
+
+    import defonet
+
+    return {
+        "generator": "defonet.data.simulate",
+        "dataset_config": cfg,
+        "seed": int(seed),
+        "record_timings": record_timings,
+        "versions": {"defonet": defonet.__version__, "numpy": np.__version__,
+                     "scipy": scipy.__version__, "scikit-fem": skfem.__version__,
+                     "trimesh": trimesh.__version__, "python": platform.python_version()},
+    }
+
+
+def simulate_from_config(cfg) -> Path:
+    """Entry point behind `src/simulate.py`: the composed `conf/simulate.yaml`."""
+    plain = _plain(cfg)
+    dataset_cfg = dict(_get(plain, "dataset", "simulate"))
+    if plain.get("n_samples") is not None:
+        dataset_cfg["n_samples"] = int(plain["n_samples"])
+    out = plain.get("out") or f"data/{dataset_cfg.get('name', 'dataset')}"
+    return simulate_dataset(dataset_cfg, out, int(plain.get("seed", 0)),
+                            n_jobs=int(plain.get("n_jobs", 1)),
+                            overwrite=bool(plain.get("overwrite", False)),
+                            progress=bool(plain.get("progress", True)))

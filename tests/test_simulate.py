@@ -1,0 +1,199 @@
+"""Simulated datasets: determinism, contents and FEM truth, splits, corruption, bad input."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from defonet.config import compose
+from defonet.data import simulate as sim
+from defonet.data.dataset import open_dataset
+from defonet.errors import ConfigError, DataError
+
+ROOT = Path(__file__).resolve().parents[1]
+REQUIRED_META = ("scene", "material", "force_n", "payload_kg", "load_position_m", "length_m",
+                 "width_m", "thickness_m", "youngs_modulus_pa", "second_moment_m4",
+                 "max_deflection_m", "max_deflection_x_m", "fem_seconds")
+
+
+def dataset_cfg(name: str, *overrides: str) -> dict:
+    cfg = compose("simulate", [f"dataset={name}", *overrides])
+    return sim._plain(cfg)["dataset"]
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "tiny"
+    sim.simulate_dataset(dataset_cfg("tiny"), out, seed=0, n_jobs=1, progress=False)
+    return out
+
+
+def _folder_bytes(root: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(root.iterdir())}
+
+
+def test_same_seed_gives_byte_identical_dataset_even_in_parallel(tiny_dataset, tmp_path):
+    again = sim.simulate_dataset(dataset_cfg("tiny"), tmp_path / "again", seed=0, n_jobs=2,
+                                 progress=False)
+    first_bytes, again_bytes = _folder_bytes(tiny_dataset), _folder_bytes(again)
+    assert sorted(again_bytes) == sorted(first_bytes)
+    assert [n for n in first_bytes if first_bytes[n] != again_bytes[n]] == []
+    other = sim.plan_samples(dataset_cfg("tiny"), seed=1)
+    first = sim.plan_samples(dataset_cfg("tiny"), seed=0)
+    assert [s.scene.force_n for s in other] != [s.scene.force_n for s in first]
+
+
+def test_samples_carry_fem_truth_and_consistent_grids(tiny_dataset):
+    dataset = open_dataset(tiny_dataset)
+    assert len(dataset) == 6 and dataset.has_tsdf
+    assert dataset.grid.resolution == 16
+    assert [f.name for f in dataset.condition_fields] == ["material", "force_n", "load_position_m"]
+    for i, entry in enumerate(dataset.samples_meta):
+        meta = entry["meta"]
+        assert all(key in meta for key in REQUIRED_META)
+        # The recorded FEM truth agrees with beam theory for this plank (within 3 %).
+        assert meta["max_deflection_m"] == pytest.approx(meta["beam_max_deflection_m"], rel=0.03)
+        assert 0 < meta["max_deflection_x_m"] < meta["length_m"]
+        assert entry["condition"]["force_n"] == pytest.approx(meta["force_n"])
+        arrays = dataset.arrays(i)
+        assert arrays["target_binary"].any() and arrays["input"].any()
+        # The deformed body keeps its volume (fractions sum to the plank's volume).
+        volume_m3 = meta["length_m"] * meta["width_m"] * meta["thickness_m"]
+        voxel_m3 = dataset.grid.pitch_m**3
+        assert arrays["target_fraction"].sum() * voxel_m3 == pytest.approx(volume_m3, rel=0.02)
+        # The input is a partial view of the UNDEFORMED body: (almost) all of its voxels lie
+        # within one voxel of the undeformed body and it sees only part of it.
+        near = _dilate(arrays["undeformed_binary"])
+        inside = (arrays["input"] & near).sum() / arrays["input"].sum()
+        assert inside > 0.95
+        assert arrays["input"].sum() <= arrays["undeformed_binary"].sum() * 1.05
+        # The sag moves the body down: the deformed body's lowest voxel is not above the
+        # undeformed one's.
+        z_def = np.nonzero(arrays["target_binary"].any(axis=(0, 1)))[0].min()
+        z_und = np.nonzero(arrays["undeformed_binary"].any(axis=(0, 1)))[0].min()
+        assert z_def <= z_und
+
+
+def _dilate(grid: np.ndarray) -> np.ndarray:
+    out = grid.copy()
+    for axis in range(3):
+        out |= np.roll(grid, 1, axis) | np.roll(grid, -1, axis)
+    return out
+
+
+def test_corrupt_shard_is_detected(tiny_dataset, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, copy)
+    shard = sorted(copy.glob("shard-*.npz"))[0]
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="corrupt"):
+        open_dataset(copy)
+
+
+def test_bridge_plan_puts_table_one_cases_in_test_split():
+    specs = sim.plan_samples(dataset_cfg("bridge"), seed=0)
+    assert len(specs) == 200
+    cases = {(s.scene.material.name, round(s.payload_kg, 6), s.scene.load_position_m)
+             for s in specs if s.robot_case}
+    expected = {(m, p, x) for m in ("plywood", "aluminium") for p in (0.0, 5.0)
+                for x in (0.1, 0.2, 0.3)}
+    assert cases == expected
+    assert all(s.split == "test" for s in specs if s.robot_case)
+    splits = [s.split for s in specs]
+    assert {"train", "val", "test"} <= set(splits)
+    assert splits.count("train") > splits.count("val") > 0
+    assert len({s.name for s in specs}) == len(specs)
+
+
+def test_generalisation_plan_holds_out_lengths_and_loads_mid_span():
+    specs = sim.plan_samples(dataset_cfg("generalisation"), seed=0)
+    train_lengths = {s.scene.length_m for s in specs if s.split != "test"}
+    test_lengths = {s.scene.length_m for s in specs if s.split == "test"}
+    assert test_lengths == {0.9, 1.2}
+    assert len(train_lengths) == 7 and min(train_lengths) == 0.8 and max(train_lengths) == 1.3
+    assert all(s.scene.load_position_m == pytest.approx(s.scene.length_m / 2) for s in specs)
+    payloads = {round(s.payload_kg, 6) for s in specs if s.robot_case}
+    assert payloads == {0.0, 5.0}
+
+
+def test_foam_plan_covers_both_wheels_under_each_payload():
+    cfg = dataset_cfg("foam")
+    specs = sim.plan_samples(cfg, seed=0)
+    cases = {(s.scene.wheel, round(s.payload_kg, 6)) for s in specs if s.robot_case}
+    assert cases == {(w, p) for w in ("castor", "side") for p in (0.0, 5.0)}
+    assert [f.name for f in sim.condition_fields(cfg)][-1] == "wheel"
+    sim.check_fits_grid(specs, sim.grid_from_config(cfg))
+
+
+@pytest.mark.parametrize("override, culprit", [
+    ("dataset.materials=[plywood,unobtainium]", "unobtainium"),
+    ("dataset.grid.pitch_m=0.01", "dataset.grid"),
+    ("dataset.load.load_position_m=[0.1,0.7]", "load_position_m"),
+    ("dataset.body.width_m=-0.3", "width_m"),
+    ("dataset.val_fraction=1.5", "val_fraction"),
+    ("dataset.cases.materials=[steel]", "steel"),
+])
+def test_bad_config_is_one_line_error_naming_the_culprit(override, culprit, tmp_path):
+    with pytest.raises(ConfigError, match=culprit) as info:
+        sim.simulate_dataset(dataset_cfg("tiny", override), tmp_path / "out", seed=0,
+                             progress=False)
+    assert "\n" not in str(info.value)
+    assert not any(tmp_path.iterdir())
+
+
+def test_failure_mid_run_leaves_no_partial_output(tmp_path):
+    # A force so large the deformed plank leaves the grid: found after the first samples.
+    cfg = dataset_cfg("tiny", "dataset.load.force_n=[100000.0,100000.0]")
+    with pytest.raises(DataError, match="leaves the grid"):
+        sim.simulate_dataset(cfg, tmp_path / "out", seed=0, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_entry_script_exits_nonzero_with_one_line_and_no_output(tmp_path):
+    out = tmp_path / "data"
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "src" / "simulate.py"), "dataset=tiny",
+         "dataset.materials=[unobtainium]", f"out={out}"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unobtainium" in lines[0] and "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_summary_reports_splits_and_deflection_range(tiny_dataset):
+    dataset = open_dataset(tiny_dataset)
+    metas = [e["meta"] for e in dataset.samples_meta]
+    text = sim.summarise(metas, [e["split"] for e in dataset.samples_meta], dataset.grid, 1.0)
+    assert "samples: 6" in text and "test" in text and "voxels" in text
+    lo = min(m["max_deflection_m"] for m in metas)
+    assert f"{lo:.4f}" in text
+
+
+def test_foam_dataset_has_wheel_condition_and_sink_under_the_wheel(tmp_path):
+    cfg = dataset_cfg("foam", "dataset.n_samples=4", "dataset.grid.resolution=16",
+                      "dataset.grid.pitch_m=0.026", "dataset.grid.origin_m=[-0.008,-0.208,-0.2096]",
+                      "+dataset.fem.fine_step_m=0.01", "+dataset.fem.coarse_step_m=0.08",
+                      "dataset.cases.payload_kg=[5.0]", "dataset.camera.width_px=160",
+                      "dataset.camera.height_px=120")
+    dataset = open_dataset(sim.simulate_dataset(cfg, tmp_path / "foam", seed=0, progress=False))
+    assert [f.name for f in dataset.condition_fields][-1] == "wheel"
+    wheels = dataset.condition_fields[-1].categories
+    for i, entry in enumerate(dataset.samples_meta):
+        meta = entry["meta"]
+        assert meta["scene"] == "foam" and meta["wheel"] in wheels
+        assert dataset.condition_matrix([i])[0, -1] == wheels.index(meta["wheel"])
+        # The sink is largest under the wheel.
+        assert meta["max_deflection_x_m"] == pytest.approx(meta["load_position_m"], abs=0.02)
+        assert dataset.arrays(i)["input"].any()
