@@ -1,1 +1,22 @@
-"""defonet.evaluation"""
+"""defonet.evaluation: metrics, baselines, the paper's scenario tables, plots and reports.
+
+Entry points: `evaluate_experiment(cfg)` (one experiment's test split → reports/eval/<name>/)
+and `write_summary()` (every experiment → reports/summary.md).
+"""
+
+from __future__ import annotations
+
+
+def evaluate_experiment(cfg) -> dict:
+    from defonet.evaluation.report import evaluate_experiment as run
+
+    return run(cfg)
+
+
+def write_summary(eval_root="reports/eval", out_path="reports/summary.md", profile=None):
+    from defonet.evaluation.report import write_summary as run
+
+    return run(eval_root, out_path, profile)
+
+
+__all__ = ["evaluate_experiment", "write_summary"]

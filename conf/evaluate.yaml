@@ -1,0 +1,25 @@
+# Evaluation of one experiment: `python src/evaluate.py +experiment=bridge`.
+# It composes the training tree (conf/train.yaml) first, so the data path, the grid and the model
+# dir are the ones the experiment was trained with; only the `evaluate` block is added here.
+defaults:
+  - train
+  - _self_
+
+evaluate:
+  split: test
+  checkpoint: ${paths.model_dir}/generator.pt
+  # The autoencoder-alone baseline (trained with loss.beta=1); skipped when the file is absent.
+  autoencoder_checkpoint: models/${scenario}_ae/generator.pt
+  out_dir: reports/eval/${experiment_name}
+  # bridge | foam | generalisation; anything else is inferred from the samples' scene.
+  scenario: ${scenario}
+  # Turtlebot 2 ground clearance (paper §IV-A).
+  clearance_m: 0.015
+  batch_size: 8
+  profile_cases: 12
+  render_cases: 3
+  # The profile name the report states (dvc passes evaluate.profile=${profile}); null states the
+  # model and accelerator instead.
+  profile: ${oc.env:DEFONET_PROFILE,null}
+  # The training run's store (null with logger=none: then $MLFLOW_TRACKING_URI or sqlite:///mlflow.db).
+  tracking_uri: ${logger.tracking_uri}

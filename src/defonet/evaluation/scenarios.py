@@ -1,0 +1,242 @@
+"""The paper's scenario tables (§IV), built from per-sample rows of every method.
+
+A row is a plain dict for one (test sample, method): `method`, `scene`, `material`,
+`payload_kg`, `load_position_m`, `length_m`, `wheel`, `predicted_max_m` (the method's max
+deflection or sink), `fem_max_m` (FEM continuous truth) and `pitch_m`. Tables are nested dicts
+of plain numbers so they go straight into metrics.json.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from defonet.evaluation.metrics import rmse
+
+#: Robot ground clearance (paper §IV-A): deflection or sink beyond it gets the robot stuck.
+CLEARANCE_M = 0.015
+
+#: Paper Table I, RMSE (cm) of the max deformation per load position (m); "Wood" is plywood.
+PAPER_TABLE_I_CM: dict[tuple[str, float], dict[float, float]] = {
+    ("plywood", 0.0): {0.1: 0.1, 0.2: 0.4, 0.3: 1.5},
+    ("aluminium", 0.0): {0.1: 1.2, 0.2: 0.7, 0.3: 1.3},
+    ("plywood", 5.0): {0.1: 2.2, 0.2: 0.8, 0.3: 9.0},
+    ("aluminium", 5.0): {0.1: 0.8, 0.2: 1.4, 0.3: 2.7},
+}
+#: Paper's safety outcome per (material, payload): only plywood with payload is unsafe.
+PAPER_SAFE: dict[tuple[str, float], bool] = {
+    ("plywood", 0.0): True, ("aluminium", 0.0): True,
+    ("plywood", 5.0): False, ("aluminium", 5.0): True,
+}
+#: Paper §IV-C: error at the point of max deformation per unseen length (voxels, cm).
+PAPER_GENERALISATION: dict[float, dict[str, float]] = {
+    0.9: {"error_vox": 1.0, "error_cm": 2.2},
+    1.2: {"error_vox": 2.0, "error_cm": 4.4},
+}
+#: Paper §IV-B outcome: loaded, the robot avoids the foam; unloaded it crosses it.
+PAPER_FOAM_ROUTE = {0.0: "foam", 5.0: "hard_floor"}
+
+MATERIAL_LABELS = {"plywood": "Wood", "aluminium": "Aluminium"}
+
+
+def is_safe(deflection_m: float, clearance_m: float = CLEARANCE_M) -> bool:
+    """Safe while the deflection (or sink) stays under the robot's ground clearance."""
+    return bool(deflection_m < clearance_m)
+
+
+def nearest(value: float, choices: Sequence[float], tolerance: float) -> float | None:
+    """The choice closest to `value` if it lies within `tolerance`, else None."""
+    if value is None or not np.isfinite(value):
+        return None
+    best = min(choices, key=lambda c: abs(c - value))
+    return float(best) if abs(best - value) <= tolerance else None
+
+
+def methods_of(rows: list[dict]) -> list[str]:
+    seen: list[str] = []
+    for row in rows:
+        if row["method"] not in seen:
+            seen.append(row["method"])
+    return seen
+
+
+def _finite(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if np.isfinite(r["predicted_max_m"]) and np.isfinite(r["fem_max_m"])]
+
+
+def _rmse_cm(rows: list[dict]) -> float:
+    rows = _finite(rows)
+    if not rows:
+        return math.nan
+    return 100.0 * rmse([r["predicted_max_m"] for r in rows], [r["fem_max_m"] for r in rows])
+
+
+def _key(material: str, payload_kg: float, position_m: float | None = None) -> str:
+    base = f"{material}_payload{payload_kg:g}kg"
+    return base if position_m is None else f"{base}_at{round(position_m * 100):d}cm"
+
+
+def bridge_table(rows: list[dict], materials: Sequence[str] = ("plywood", "aluminium"),
+                 payloads_kg: Sequence[float] = (0.0, 5.0),
+                 positions_m: Sequence[float] = (0.1, 0.2, 0.3),
+                 position_tolerance_m: float = 0.005, payload_tolerance_kg: float = 0.05,
+                 clearance_m: float = CLEARANCE_M) -> dict:
+    """Table I (RMSE cm per material x payload x load position) and the safety verdicts.
+
+    Only samples at the paper's cases count (payload within 50 g, position within 5 mm): the
+    simulator puts exactly those in the test split; random-load test samples stay out.
+    """
+    methods = methods_of(rows)
+    binned: dict[tuple[str, float, float], list[dict]] = {}
+    for row in rows:
+        payload = nearest(row.get("payload_kg"), payloads_kg, payload_tolerance_kg)
+        position = nearest(row.get("load_position_m"), positions_m, position_tolerance_m)
+        if row.get("material") in materials and payload is not None and position is not None:
+            binned.setdefault((row["material"], payload, position), []).append(row)
+    cells, verdicts = {}, {}
+    for material in materials:
+        for payload in payloads_kg:
+            case_rows: list[dict] = []
+            for position in positions_m:
+                cell_rows = binned.get((material, float(payload), float(position)), [])
+                case_rows += cell_rows
+                cells[_key(material, payload, position)] = _table_cell(
+                    cell_rows, methods, material, payload, position)
+            verdicts[_key(material, payload)] = _verdict(case_rows, methods, material, payload,
+                                                         clearance_m)
+    return {"cells": cells, "verdicts": verdicts,
+            "verdicts_correct": _verdict_accuracy(verdicts, methods),
+            "clearance_m": clearance_m}
+
+
+def _table_cell(rows, methods, material, payload, position) -> dict:
+    paper = PAPER_TABLE_I_CM.get((material, float(payload)), {}).get(float(position), math.nan)
+    per_method = [r for r in rows if r["method"] == methods[0]] if methods else []
+    return {
+        "material": material, "payload_kg": float(payload), "position_m": float(position),
+        "n": len(per_method),
+        "rmse_cm": {m: _rmse_cm([r for r in rows if r["method"] == m]) for m in methods},
+        "paper_rmse_cm": paper,
+    }
+
+
+def _verdict(rows, methods, material, payload, clearance_m) -> dict:
+    """A case is unsafe if any of its load positions deflects beyond the clearance."""
+    out = {"material": material, "payload_kg": float(payload), "paper_safe": PAPER_SAFE.get(
+        (material, float(payload)))}
+    reference = [r for r in rows if r["method"] == methods[0]] if methods else []
+    fem = [r["fem_max_m"] for r in reference if np.isfinite(r["fem_max_m"])]
+    out["n"] = len(reference)
+    out["fem_worst_m"] = max(fem) if fem else math.nan
+    out["fem_safe"] = is_safe(out["fem_worst_m"], clearance_m) if fem else None
+    out["predicted_worst_m"], out["predicted_safe"], out["correct"] = {}, {}, {}
+    for method in methods:
+        values = [r["predicted_max_m"] for r in rows
+                  if r["method"] == method and np.isfinite(r["predicted_max_m"])]
+        worst = max(values) if values else math.nan
+        safe = is_safe(worst, clearance_m) if values else None
+        out["predicted_worst_m"][method] = worst
+        out["predicted_safe"][method] = safe
+        out["correct"][method] = None if safe is None or out["fem_safe"] is None else (
+            safe == out["fem_safe"])
+    return out
+
+
+def _verdict_accuracy(verdicts: dict, methods: list[str]) -> dict:
+    accuracy = {}
+    for method in methods:
+        judged = [v["correct"][method] for v in verdicts.values() if v["correct"][method] is not None]
+        accuracy[method] = {"correct": int(sum(judged)), "cases": len(judged)}
+    return accuracy
+
+
+def foam_table(rows: list[dict], payloads_kg: Sequence[float] = (0.0, 5.0),
+               payload_tolerance_kg: float = 0.05, clearance_m: float = CLEARANCE_M) -> dict:
+    """Sink per wheel x payload (predicted vs FEM), obstacle verdicts and the route choice."""
+    methods = methods_of(rows)
+    groups: dict[tuple[str, float], list[dict]] = {}
+    for row in rows:
+        payload = nearest(row.get("payload_kg"), payloads_kg, payload_tolerance_kg)
+        if payload is not None and row.get("wheel"):
+            groups.setdefault((str(row["wheel"]), payload), []).append(row)
+    cells = {}
+    for (wheel, payload), group in sorted(groups.items()):
+        reference = [r for r in group if r["method"] == methods[0]]
+        fem_sink = float(np.mean([r["fem_max_m"] for r in reference]))
+        cell = {"wheel": wheel, "payload_kg": payload, "n": len(reference),
+                "fem_sink_m": fem_sink, "fem_obstacle": not is_safe(fem_sink, clearance_m),
+                "predicted_sink_m": {}, "rmse_cm": {}, "predicted_obstacle": {}}
+        for method in methods:
+            mine = _finite([r for r in group if r["method"] == method])
+            sink = float(np.mean([r["predicted_max_m"] for r in mine])) if mine else math.nan
+            cell["predicted_sink_m"][method] = sink
+            cell["rmse_cm"][method] = _rmse_cm(mine)
+            cell["predicted_obstacle"][method] = None if not mine else not is_safe(sink, clearance_m)
+        cells[f"{wheel}_payload{payload:g}kg"] = cell
+    return {"cells": cells, "routes": _routes(cells, methods, payloads_kg),
+            "clearance_m": clearance_m}
+
+
+def _routes(cells: dict, methods: list[str], payloads_kg: Sequence[float]) -> dict:
+    """Foam is an obstacle for a payload if any wheel sinks beyond the clearance."""
+    routes = {}
+    for payload in payloads_kg:
+        mine = [c for c in cells.values() if c["payload_kg"] == float(payload)]
+        if not mine:
+            continue
+        entry = {"fem": "hard_floor" if any(c["fem_obstacle"] for c in mine) else "foam",
+                 "paper": PAPER_FOAM_ROUTE.get(float(payload))}
+        for method in methods:
+            flags = [c["predicted_obstacle"][method] for c in mine]
+            entry[method] = None if any(f is None for f in flags) else (
+                "hard_floor" if any(flags) else "foam")
+        routes[f"payload{payload:g}kg"] = entry
+    return routes
+
+
+def generalisation_table(rows: list[dict], payloads_kg: Sequence[float] = (0.0, 5.0),
+                         payload_tolerance_kg: float = 0.05) -> dict:
+    """Mean |predicted - FEM| max deflection per unseen length (voxels and cm) and per payload."""
+    methods = methods_of(rows)
+    lengths = sorted({round(float(r["length_m"]), 3) for r in rows
+                      if r.get("length_m") is not None})
+    table = {}
+    for length in lengths:
+        at_length = [r for r in rows if r.get("length_m") is not None
+                     and round(float(r["length_m"]), 3) == length]
+        paper = PAPER_GENERALISATION.get(round(length, 2), {})
+        entry = {"length_m": length, "n": len([r for r in at_length if r["method"] == methods[0]]),
+                 "paper_error_vox": paper.get("error_vox", math.nan),
+                 "paper_error_cm": paper.get("error_cm", math.nan),
+                 **_errors(at_length, methods), "by_payload": {}}
+        for payload in payloads_kg:
+            mine = [r for r in at_length
+                    if nearest(r.get("payload_kg"), payloads_kg, payload_tolerance_kg) == payload]
+            if mine:
+                entry["by_payload"][f"payload{payload:g}kg"] = _errors(mine, methods)
+        table[f"length{round(length * 100):d}cm"] = entry
+    return table
+
+
+def _errors(rows: list[dict], methods: list[str]) -> dict:
+    vox, cm = {}, {}
+    for method in methods:
+        mine = _finite([r for r in rows if r["method"] == method])
+        errors_m = np.asarray([abs(r["predicted_max_m"] - r["fem_max_m"]) for r in mine])
+        pitches = np.asarray([r["pitch_m"] for r in mine])
+        vox[method] = float(np.mean(errors_m / pitches)) if mine else math.nan
+        cm[method] = float(100 * np.mean(errors_m)) if mine else math.nan
+    return {"error_vox": vox, "error_cm": cm}
+
+
+def scenario_tables(scenario: str, rows: list[dict], clearance_m: float = CLEARANCE_M) -> dict:
+    """The table(s) for one scenario: "bridge", "foam" or "generalisation"."""
+    if scenario == "bridge":
+        return {"table_i": bridge_table(rows, clearance_m=clearance_m)}
+    if scenario == "foam":
+        return {"foam": foam_table(rows, clearance_m=clearance_m)}
+    if scenario == "generalisation":
+        return {"generalisation": generalisation_table(rows)}
+    return {}

@@ -1,0 +1,139 @@
+"""Scenario tables assembled from synthetic per-sample predictions with known errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from defonet.evaluation import scenarios
+
+PITCH_M = 0.02
+
+
+def row(method, predicted_m, fem_m, **fields):
+    base = {"method": method, "scene": "bridge", "material": None, "payload_kg": None,
+            "load_position_m": None, "length_m": None, "wheel": None, "pitch_m": PITCH_M,
+            "predicted_max_m": predicted_m, "fem_max_m": fem_m}
+    base.update(fields)
+    return base
+
+
+def fem_deflection_m(material, payload_kg, position_m):
+    """A made-up FEM truth: plywood sags more, payload more, mid-span (0.3 m) the most."""
+    stiffness = {"plywood": 1.0, "aluminium": 0.15}[material]
+    weight = 1.0 + payload_kg / 6.3
+    return 0.011 * stiffness * weight * math.sin(math.pi * position_m / 0.6)
+
+
+def bridge_rows(rng):
+    """Two repeats per Table-I cell; the GAN errs by random amounts, the still baseline by all."""
+    rows, errors = [], {}
+    for material in ("plywood", "aluminium"):
+        for payload in (0.0, 5.0):
+            for position in (0.1, 0.2, 0.3):
+                cell_errors = rng.normal(0, 0.003, size=2)
+                errors[(material, payload, position)] = cell_errors
+                for repeat, error in enumerate(cell_errors):
+                    fem = fem_deflection_m(material, payload, position)
+                    # Positions and payloads jitter a little, as sampled scenes do.
+                    fields = {"material": material, "payload_kg": payload + 0.01 * repeat,
+                              "load_position_m": position + 0.004 * repeat}
+                    rows.append(row("gan", fem + error, fem, **fields))
+                    rows.append(row("no_deformation", 0.0, fem, **fields))
+    return rows, errors
+
+
+def test_table_i_rmse_per_cell_and_the_paper_numbers(rng):
+    rows, errors = bridge_rows(rng)
+    table = scenarios.bridge_table(rows)
+    assert len(table["cells"]) == 12
+    for (material, payload, position), cell_errors in errors.items():
+        cell = table["cells"][f"{material}_payload{payload:g}kg_at{round(position * 100)}cm"]
+        assert cell["n"] == 2
+        expected_cm = 100 * np.sqrt(np.mean(cell_errors**2))
+        assert cell["rmse_cm"]["gan"] == pytest.approx(expected_cm)
+        assert cell["rmse_cm"]["no_deformation"] == pytest.approx(
+            100 * fem_deflection_m(material, payload, position), rel=1e-6)
+        assert cell["paper_rmse_cm"] == scenarios.PAPER_TABLE_I_CM[(material, payload)][position]
+    assert table["cells"]["plywood_payload5kg_at30cm"]["paper_rmse_cm"] == 9.0
+
+
+def test_safety_verdict_per_case_against_the_fem():
+    rows = []
+    for material, payload, fem, predicted in [("plywood", 0.0, 0.012, 0.013),
+                                              ("plywood", 5.0, 0.019, 0.012),  # missed
+                                              ("aluminium", 0.0, 0.002, 0.003),
+                                              ("aluminium", 5.0, 0.003, 0.004)]:
+        for position in (0.1, 0.2, 0.3):
+            scale = math.sin(math.pi * position / 0.6)
+            rows.append(row("gan", predicted * scale, fem * scale, material=material,
+                            payload_kg=payload, load_position_m=position))
+    table = scenarios.bridge_table(rows, clearance_m=0.015)
+    verdicts = table["verdicts"]
+    assert verdicts["plywood_payload5kg"]["fem_safe"] is False
+    assert verdicts["plywood_payload5kg"]["paper_safe"] is False
+    assert verdicts["plywood_payload5kg"]["predicted_safe"]["gan"] is True
+    assert verdicts["plywood_payload5kg"]["correct"]["gan"] is False
+    assert verdicts["plywood_payload0kg"]["fem_worst_m"] == pytest.approx(0.012)
+    assert all(verdicts[k]["correct"]["gan"] for k in verdicts if k != "plywood_payload5kg")
+    assert table["verdicts_correct"]["gan"] == {"correct": 3, "cases": 4}
+
+
+def test_samples_off_the_paper_grid_are_left_out_of_table_i():
+    rows = [row("gan", 0.01, 0.01, material="plywood", payload_kg=0.0, load_position_m=0.25),
+            row("gan", 0.01, 0.01, material="steel", payload_kg=0.0, load_position_m=0.1),
+            row("gan", 0.01, 0.01, material="plywood", payload_kg=2.5, load_position_m=0.1)]
+    table = scenarios.bridge_table(rows)
+    assert all(cell["n"] == 0 for cell in table["cells"].values())
+
+
+def test_foam_sink_verdicts_and_route_follow_the_clearance():
+    rows = []
+    sinks = {("castor", 0.0): 0.008, ("side", 0.0): 0.005,
+             ("castor", 5.0): 0.021, ("side", 5.0): 0.012}
+    for (wheel, payload), sink in sinks.items():
+        for error in (-0.001, 0.001):
+            fields = {"scene": "foam", "wheel": wheel, "payload_kg": payload}
+            rows.append(row("gan", sink + error, sink, **fields))
+            rows.append(row("no_deformation", 0.0, sink, **fields))
+    table = scenarios.foam_table(rows, clearance_m=0.015)
+    castor_loaded = table["cells"]["castor_payload5kg"]
+    assert castor_loaded["fem_sink_m"] == pytest.approx(0.021)
+    assert castor_loaded["rmse_cm"]["gan"] == pytest.approx(0.1)
+    assert castor_loaded["fem_obstacle"] and castor_loaded["predicted_obstacle"]["gan"]
+    assert not table["cells"]["side_payload5kg"]["fem_obstacle"]
+    assert table["routes"]["payload5kg"]["fem"] == "hard_floor"
+    assert table["routes"]["payload5kg"]["gan"] == "hard_floor"
+    assert table["routes"]["payload0kg"]["gan"] == "foam"
+    # Predicting no sink at all sends the loaded robot over the foam: the wrong route.
+    assert table["routes"]["payload5kg"]["no_deformation"] == "foam"
+    assert table["routes"]["payload5kg"]["paper"] == "hard_floor"
+
+
+def test_generalisation_error_per_unseen_length_in_voxels_and_cm():
+    rows = []
+    errors = {0.9: [0.004, -0.002], 1.2: [0.01, 0.006]}
+    for length, length_errors in errors.items():
+        for payload, error in zip((0.0, 5.0), length_errors):
+            fem = 0.01 * length * (1 + payload / 6.3)
+            rows.append(row("gan", fem + error, fem, length_m=length, payload_kg=payload,
+                            load_position_m=length / 2))
+    table = scenarios.generalisation_table(rows)
+    for length, length_errors in errors.items():
+        entry = table[f"length{round(length * 100)}cm"]
+        mean_abs = float(np.mean(np.abs(length_errors)))
+        assert entry["error_cm"]["gan"] == pytest.approx(100 * mean_abs)
+        assert entry["error_vox"]["gan"] == pytest.approx(mean_abs / PITCH_M)
+        assert entry["by_payload"]["payload5kg"]["error_cm"]["gan"] == pytest.approx(
+            100 * abs(length_errors[1]))
+    assert table["length90cm"]["paper_error_vox"] == 1.0
+    assert table["length120cm"]["paper_error_cm"] == 4.4
+
+
+def test_scenario_dispatch():
+    assert set(scenarios.scenario_tables("bridge", [])) == {"table_i"}
+    assert set(scenarios.scenario_tables("foam", [])) == {"foam"}
+    assert set(scenarios.scenario_tables("generalisation", [])) == {"generalisation"}
+    assert scenarios.is_safe(0.0149) and not scenarios.is_safe(0.015)
