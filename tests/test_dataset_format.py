@@ -107,3 +107,22 @@ def test_manifest_holds_no_pickles_and_is_plain_json(tmp_path):
     assert manifest["splits"] == {"train": 3, "test": 2}
     with np.load(tmp_path / "ds" / "shard-00000.npz", allow_pickle=False) as archive:
         assert all(archive[k].dtype != object for k in archive.files)
+
+
+def test_staging_left_by_a_killed_writer_is_cleared_but_a_live_one_is_kept(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True)
+    dead_pid = int(finished.stdout)  # exited, so no process has this pid (barring reuse)
+    abandoned = tmp_path / f"ds.partial-{dead_pid}"
+    abandoned.mkdir()
+    (abandoned / "shard-00000.npz").write_bytes(b"half written")
+    live = tmp_path / f"ds.partial-{os.getppid()}"
+    live.mkdir()
+    write_dataset(tmp_path / "ds", make_samples(), GRID, FIELDS)
+    assert not abandoned.exists()
+    assert live.exists()
+    assert len(Dataset(tmp_path / "ds")) == 5

@@ -36,7 +36,7 @@ def compose(config_name: str, overrides: Sequence[str] = (), conf_dir: Path | No
         with initialize_config_dir(config_dir=directory, version_base="1.3"):
             cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
     except Exception as exc:  # Hydra raises several types; all are user errors here.
-        raise ConfigError(f"config: {one_line(exc)}") from None
+        raise ConfigError(f"config: {_without_search_path(one_line(exc))}") from None
     finally:
         GlobalHydra.instance().clear()
     try:
@@ -44,6 +44,11 @@ def compose(config_name: str, overrides: Sequence[str] = (), conf_dir: Path | No
     except Exception as exc:
         raise ConfigError(f"config: {one_line(exc)}") from None
     return cfg
+
+
+def _without_search_path(message: str) -> str:
+    """Hydra appends the whole config search path to "not found" errors; the culprit is before."""
+    return message.split("Config search path", 1)[0].rstrip(" .\n") or message
 
 
 def flatten(cfg: DictConfig | dict, prefix: str = "") -> dict[str, object]:

@@ -152,6 +152,7 @@ def write_dataset(
     if out_dir.exists() and not overwrite:
         raise DataError(f"dataset folder already exists: {out_dir} (refusing to overwrite)")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
+    _remove_abandoned_siblings(out_dir)
     staging = out_dir.with_name(f"{out_dir.name}.partial-{os.getpid()}")
     if staging.exists():
         shutil.rmtree(staging)
@@ -165,6 +166,27 @@ def write_dataset(
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return out_dir
+
+
+def _pid_is_running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def _remove_abandoned_siblings(out_dir: Path) -> None:
+    """A writer killed with -9 cannot clean up: remove the staging/retired folders of writers
+    that no longer run (pids are per host, so datasets on shared disks should not be written by
+    two hosts at once)."""
+    for marker in (".partial-", ".old-"):
+        for sibling in out_dir.parent.glob(f"{out_dir.name}{marker}*"):
+            pid = sibling.name.rsplit("-", 1)[-1]
+            if sibling.is_dir() and pid.isdigit() and not _pid_is_running(int(pid)):
+                shutil.rmtree(sibling, ignore_errors=True)
 
 
 def _swap_into_place(staging: Path, out_dir: Path) -> None:
