@@ -1,1 +1,108 @@
-stages: {}
+# simulate → train → evaluate → report. Values come from params.yaml; every stage is a thin
+# Hydra entry script, so `dvc repro` runs exactly what a user can run by hand.
+vars:
+  - params.yaml
+
+stages:
+  simulate:
+    foreach: ${datasets}
+    do:
+      cmd: >-
+        python src/simulate.py dataset=${key} out=data/datasets/${key} seed=${seed}
+        n_jobs=${n_jobs} n_samples=${item.n_samples} overwrite=true ${item.overrides}
+      deps:
+        - src/simulate.py
+        - src/defonet/physics
+        - src/defonet/geometry
+        - src/defonet/data/dataset.py
+        - src/defonet/data/simulate.py
+        - conf/simulate.yaml
+        - conf/dataset/${key}.yaml
+      params:
+        - seed
+        - datasets.${key}
+      outs:
+        - data/datasets/${key}
+
+  train:
+    foreach: ${experiments}
+    do:
+      cmd: >-
+        python src/train.py +experiment=${item.experiment} +profile=${profile}
+        experiment_name=${key} loss=${item.loss} seed=${seed}
+        trainer.max_epochs=${item.max_epochs} ${item.overrides}
+      deps:
+        - src/train.py
+        - src/defonet/data
+        - src/defonet/models
+        - src/defonet/geometry
+        - src/defonet/training.py
+        - src/defonet/tracking.py
+        - conf/train.yaml
+        - conf/data
+        - conf/model
+        - conf/loss
+        - conf/condition
+        - conf/optim
+        - conf/trainer
+        - conf/profile
+        - conf/experiment/${item.experiment}.yaml
+        - data/datasets/${item.experiment}
+      params:
+        - profile
+        - seed
+        - experiments.${key}
+      outs:
+        - models/${key}
+
+  evaluate:
+    foreach: ${evaluations}
+    do:
+      cmd: >-
+        python src/evaluate.py +experiment=${key} +profile=${profile}
+        evaluate.profile=${profile} ${item.overrides}
+      deps:
+        - src/evaluate.py
+        - src/defonet/evaluation
+        - src/defonet/geometry
+        - src/defonet/physics
+        - conf/evaluate.yaml
+        - data/datasets/${key}
+        - models/${key}
+        - models/${key}_ae
+      params:
+        - profile
+        - evaluations.${key}
+      outs:
+        - reports/eval/${key}/plots
+        - reports/eval/${key}/per_sample.json
+        - reports/eval/${key}/summary.md:
+            cache: false
+      metrics:
+        - reports/eval/${key}/metrics.json:
+            cache: false
+
+  report:
+    cmd: python src/report.py --out reports/summary.md --profile ${profile}
+    deps:
+      - src/report.py
+      - src/defonet/evaluation/report.py
+      - reports/eval/bridge/metrics.json
+      - reports/eval/foam/metrics.json
+      - reports/eval/generalisation/metrics.json
+    params:
+      - profile
+    outs:
+      - reports/summary.md:
+          cache: false
+
+plots:
+  - reports/eval/bridge/plots/profiles.csv:
+      x: x_m
+      y: [predicted_m, fem_m]
+  - reports/eval/foam/plots/profiles.csv:
+      x: x_m
+      y: [predicted_m, fem_m]
+  - reports/eval/generalisation/plots/profiles.csv:
+      x: x_m
+      y: [predicted_m, fem_m]

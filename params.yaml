@@ -1,2 +1,66 @@
-# The pipeline's dial board: DVC tracks these values and passes them to the Hydra entry scripts.
+# The pipeline's dial board. DVC tracks these values and passes them to the Hydra entry scripts
+# (`dvc repro` reruns exactly the stages whose values changed).
+#
+# profile: cpu = compact model on CPU (the default; `make repro` on 2 cores);
+#          gpu = the paper-size model on a GPU (conf/profile/gpu.yaml) — raise n_samples and
+#          max_epochs below too for the full-data run.
 profile: cpu
+seed: 0
+# FEM processes (joblib); a cluster backend is described in the README.
+n_jobs: 2
+
+# What `simulate` builds: one dataset per scenario (conf/dataset/<name>.yaml). `overrides` are
+# extra Hydra overrides for src/simulate.py (e.g. a small grid for a smoke run).
+datasets:
+  bridge:
+    n_samples: 200
+    overrides: ""
+  foam:
+    n_samples: 120
+    overrides: ""
+  generalisation:
+    n_samples: 200
+    overrides: ""
+
+# What `train` fits: the three paper experiments and, as a baseline, each one's autoencoder
+# alone (loss=autoencoder, i.e. beta = 1). `overrides` go to src/train.py.
+experiments:
+  bridge:
+    experiment: bridge
+    loss: icgan
+    max_epochs: 30
+    overrides: ""
+  bridge_ae:
+    experiment: bridge
+    loss: autoencoder
+    max_epochs: 30
+    overrides: ""
+  foam:
+    experiment: foam
+    loss: icgan
+    max_epochs: 30
+    overrides: ""
+  foam_ae:
+    experiment: foam
+    loss: autoencoder
+    max_epochs: 30
+    overrides: ""
+  generalisation:
+    experiment: generalisation
+    loss: icgan
+    max_epochs: 30
+    overrides: ""
+  generalisation_ae:
+    experiment: generalisation
+    loss: autoencoder
+    max_epochs: 30
+    overrides: ""
+
+# What `evaluate` scores (each against its `_ae` baseline). `overrides` go to src/evaluate.py.
+evaluations:
+  bridge:
+    overrides: ""
+  foam:
+    overrides: ""
+  generalisation:
+    overrides: ""

@@ -1,0 +1,115 @@
+"""The whole `dvc repro` pipeline on a tiny profile: 16³ grids, a few samples, one epoch.
+
+It runs the real dvc.yaml in a scratch copy of the project, so a broken stage command, a missing
+dependency or an output that does not appear fails here before it fails a user's `make repro`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+# 16³ versions of the three scenario grids: same origin, 4× the pitch, so the bodies still fit.
+TINY_DATASETS = {
+    "bridge": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
+    "foam": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.026",
+    "generalisation": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.088",
+}
+TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}
+TINY_TRAIN = "model.resolution=16 data.batch_size=4 image_every_n_epochs=0"
+
+
+def _tiny_params() -> dict:
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["n_jobs"] = 1
+    for name, entry in params["datasets"].items():
+        entry["n_samples"] = TINY_SAMPLES[name]
+        entry["overrides"] = TINY_DATASETS[name] + " dataset.camera.width_px=80 " \
+                                                   "dataset.camera.height_px=60"
+    for entry in params["experiments"].values():
+        entry["max_epochs"] = 2
+        entry["overrides"] = TINY_TRAIN
+    return params
+
+
+def _run(args: list[str], cwd: Path, env: dict) -> subprocess.CompletedProcess:
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, f"{args}: {result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    return result
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pipeline")
+    for name in ("src", "conf"):
+        shutil.copytree(REPO / name, root / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shutil.copy(REPO / "dvc.yaml", root / "dvc.yaml")
+    (root / "params.yaml").write_text(yaml.safe_dump(_tiny_params(), sort_keys=False))
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}",
+               MLFLOW_TRACKING_URI=f"sqlite:///{root / 'mlflow.db'}",
+               MLFLOW_ARTIFACT_ROOT=str(root / "mlartifacts"), DEFONET_PROFILE="tiny")
+    _run(["git", "init", "-q"], root, env)
+    _run([str(BIN / "dvc"), "init", "-q"], root, env)
+    _run([str(BIN / "dvc"), "repro"], root, env)
+    return root
+
+
+@pytest.mark.e2e
+def test_every_stage_produces_its_outputs(pipeline):
+    for name in ("bridge", "foam", "generalisation"):
+        assert (pipeline / "data/datasets" / name / "manifest.json").is_file()
+        assert (pipeline / "models" / name / "generator.pt").is_file()
+        assert (pipeline / "models" / f"{name}_ae" / "generator.pt").is_file()
+        assert (pipeline / "reports/eval" / name / "plots/profiles.csv").is_file()
+    assert "Table I" in (pipeline / "reports/summary.md").read_text()
+
+
+@pytest.mark.e2e
+def test_metrics_hold_the_paper_quantities(pipeline):
+    bridge = json.loads((pipeline / "reports/eval/bridge/metrics.json").read_text())
+    flat = json.dumps(bridge)
+    for key in ("iou", "deflection", "no_deformation"):
+        assert key in flat, key
+    generalisation = json.loads((pipeline / "reports/eval/generalisation/metrics.json")
+                                .read_text())
+    assert "0.9" in json.dumps(generalisation) and "1.2" in json.dumps(generalisation)
+
+
+@pytest.mark.e2e
+def test_second_repro_does_nothing_and_metrics_show(pipeline):
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}")
+    status = _run([str(BIN / "dvc"), "status"], pipeline, env)
+    assert "up to date" in status.stdout.lower(), status.stdout
+    shown = _run([str(BIN / "dvc"), "metrics", "show", "--json"], pipeline, env)
+    text = shown.stdout
+    for name in ("bridge", "foam", "generalisation"):
+        assert f"reports/eval/{name}/metrics.json" in text
+
+
+@pytest.mark.e2e
+def test_a_training_parameter_invalidates_only_downstream_stages(pipeline):
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}")
+    params_path = pipeline / "params.yaml"
+    original = params_path.read_text()
+    params = yaml.safe_load(original)
+    params["experiments"]["bridge"]["max_epochs"] = 3
+    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        status = _run([str(BIN / "dvc"), "status", "--json"], pipeline, env)
+        stale = set(json.loads(status.stdout))
+    finally:
+        params_path.write_text(original)
+    assert "train@bridge" in stale
+    assert not any(name.startswith("simulate@") for name in stale), stale
+    assert "train@foam" not in stale and "train@bridge_ae" not in stale
