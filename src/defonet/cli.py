@@ -1,12 +1,56 @@
-"""The `defonet` command. Subcommands register here; each is a thin wrapper over the package."""
+"""The `defonet` command. Subcommands register here; each is a thin wrapper over the package.
+
+- `defonet predict`: depth image + material + load → deformed shape, max deflection, verdict.
+- `defonet assess-bridge`: safe/unsafe for each payload (a trained model, or closed-form physics).
+- `defonet route`: fastest route on a grid map, unsafe deformable regions blocked.
+
+Every user error is one line on stderr and exit code 2; outputs are computed in full before
+anything is written, and every file is written to a temporary name and renamed into place.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from pathlib import Path
 
 from defonet import __version__
-from defonet.errors import run_guarded
+from defonet.errors import UserError, run_guarded
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+    return value
+
+
+def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) -> None:
+    cmd.add_argument("--checkpoint", type=Path, required=required,
+                     help="generator checkpoint (generator.pt)")
+    cmd.add_argument("--depth", type=Path, required=required,
+                     help="depth image: 16-bit PNG in mm or .npy in metres")
+    cmd.add_argument("--camera", type=Path, required=required,
+                     help="camera YAML (intrinsics fx fy cx cy, size, world_from_camera pose)")
+    cmd.add_argument("--roi", type=_finite, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                     help="region of interest in world metres that segments the body")
+    cmd.add_argument("--wheel", choices=("castor", "side"),
+                     help="condition on one wheel's load (foam models) instead of the full weight")
+    cmd.add_argument("--clearance-m", type=_finite, default=None,
+                     help="robot ground clearance (default: Turtlebot 2, 0.015 m)")
+    cmd.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                     help="network precision on CPU (bf16: faster with AMX/AVX-512 bf16)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,8 +59,198 @@ def build_parser() -> argparse.ArgumentParser:
         description="Predict how a body deforms under a robot's load (Defo-Net).",
     )
     parser.add_argument("--version", action="version", version=f"defonet {__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    cmd = sub.add_parser("predict", help="predict the deformed body seen in one depth image")
+    _add_depth_arguments(cmd)
+    cmd.add_argument("--material", required=True, help="material name (as trained)")
+    load = cmd.add_mutually_exclusive_group(required=True)
+    load.add_argument("--payload-kg", type=_non_negative, help="robot payload (kg)")
+    load.add_argument("--force-n", type=_non_negative, help="load (N), instead of a payload")
+    cmd.add_argument("--load-position-m", type=_finite, help="load position along the span (m)")
+    cmd.add_argument("--json", type=Path, help="write the result summary as JSON")
+    cmd.add_argument("--mesh", type=Path, help="write the predicted surface (.ply, .glb, ...)")
+    cmd.set_defaults(handler=cmd_predict)
+
+    cmd = sub.add_parser("assess-bridge", help="safe/unsafe for each payload of the robot")
+    _add_depth_arguments(cmd, required=False)
+    cmd.add_argument("--material", required=True, help="bridge material")
+    cmd.add_argument("--payload-kg", type=_non_negative, nargs="+", default=[0.0, 5.0])
+    cmd.add_argument("--load-position-m", type=_finite, nargs="+", default=None,
+                     help="load positions along the span (default: 0.1 0.2 0.3 with a model, "
+                          "mid-span with physics)")
+    cmd.add_argument("--length-m", type=_finite, help="span (physics mode, no checkpoint)")
+    cmd.add_argument("--width-m", type=_finite, help="board width (physics mode)")
+    cmd.add_argument("--thickness-m", type=_finite, help="board thickness (physics mode)")
+    cmd.add_argument("--json", type=Path, help="write the table as JSON")
+    cmd.set_defaults(handler=cmd_assess_bridge)
+
+    cmd = sub.add_parser("route", help="fastest route on a grid map with deformable regions")
+    cmd.add_argument("--map", type=Path, required=True, help="map YAML (conf/maps/*.yaml)")
+    cmd.add_argument("--payload-kg", type=_non_negative, default=0.0)
+    cmd.add_argument("--clearance-m", type=_finite, default=None)
+    cmd.add_argument("--physics", choices=("closed-form", "fem"), default="closed-form",
+                     help="sink/sag of regions without a model view (default: closed forms)")
+    cmd.add_argument("--checkpoint", action="append", default=[], metavar="KIND=PATH",
+                     help="a model for regions of KIND (bridge, foam) that carry a depth `view` "
+                          "in the map; repeatable")
+    cmd.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    cmd.add_argument("--png", type=Path, help="write a PNG of the map and the route")
+    cmd.add_argument("--json", type=Path, help="write the route as JSON")
+    cmd.set_defaults(handler=cmd_route)
     return parser
+
+
+def _clearance(args) -> float:
+    from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, check_clearance_m
+
+    return check_clearance_m(TURTLEBOT2_CLEARANCE_M if args.clearance_m is None
+                             else args.clearance_m)
+
+
+def _check_outputs(*paths: Path | None) -> None:
+    """Refuse unwritable outputs before any work (so a failure writes nothing)."""
+    for path in paths:
+        if path is None:
+            continue
+        if path.is_dir():
+            raise UserError(f"output {path} is a folder")
+        if path.parent != Path("") and path.parent.exists() and not path.parent.is_dir():
+            raise UserError(f"output {path}: {path.parent} is not a folder")
+
+
+def cmd_predict(args) -> int:
+    from defonet.predictor import MESH_SUFFIXES, Predictor, json_bytes, mesh_bytes, write_atomic
+
+    _check_outputs(args.json, args.mesh)
+    if args.mesh is not None and args.mesh.suffix.lower() not in MESH_SUFFIXES:
+        raise UserError(f"--mesh {args.mesh}: use one of {', '.join(MESH_SUFFIXES)}")
+    predictor = Predictor.from_checkpoint(args.checkpoint, clearance_m=_clearance(args),
+                                          precision=args.precision)
+    result = predictor.predict(
+        args.depth, args.camera, material=args.material, force_n=args.force_n,
+        payload_kg=args.payload_kg, load_position_m=args.load_position_m, roi=args.roi,
+        wheel=args.wheel,
+    )
+    blobs = []
+    if args.mesh is not None:
+        blobs.append((args.mesh, mesh_bytes(result.surface_mesh(), args.mesh)))
+    if args.json is not None:
+        data = {"checkpoint": str(args.checkpoint), "depth": str(args.depth),
+                "model": predictor.loaded.model_name, **result.to_dict()}
+        blobs.append((args.json, json_bytes(data)))
+    for path, data in blobs:
+        write_atomic(path, data)
+    print(f"defonet predict: {predictor.loaded.model_name} model, {args.depth}")
+    print(result.summary())
+    for path, _ in blobs:
+        print(f"wrote {path}")
+    return 0
+
+
+def _physics_bridge_rows(args, clearance_m: float) -> list[dict]:
+    from defonet.physics.beam import max_deflection_m, rectangular_second_moment_m4
+    from defonet.physics.loads import ROBOT_AXLE_PATCH_M, robot_weight_n
+    from defonet.physics.materials import get_material
+    from defonet.planning.safety import assess
+
+    for name in ("length_m", "width_m", "thickness_m"):
+        value = getattr(args, name)
+        if value is None or value <= 0:
+            raise UserError(f"assess-bridge without --checkpoint needs a positive "
+                            f"--{name.replace('_', '-')}")
+    material = get_material(args.material)
+    positions = args.load_position_m or [args.length_m / 2]
+    second_moment = rectangular_second_moment_m4(args.width_m, args.thickness_m)
+    rows = []
+    for payload in args.payload_kg:
+        for position in positions:
+            if not 0 <= position <= args.length_m:
+                raise UserError(f"--load-position-m {position:g} is off the {args.length_m:g} m "
+                                f"span")
+            sag_m, x_m = max_deflection_m(args.length_m, robot_weight_n(payload), position,
+                                          material.youngs_modulus_pa, second_moment,
+                                          patch_length_m=ROBOT_AXLE_PATCH_M[0])
+            verdict = assess(sag_m, clearance_m)
+            rows.append({"payload_kg": payload, "load_position_m": position,
+                         "max_deflection_m": sag_m, "x_m": x_m, "verdict": verdict.to_dict()})
+    return rows
+
+
+def _model_bridge_rows(args, clearance_m: float) -> list[dict]:
+    from defonet.predictor import Predictor, assess_payloads
+
+    for name in ("depth", "camera"):
+        if getattr(args, name) is None:
+            raise UserError(f"assess-bridge with --checkpoint needs --{name}")
+    predictor = Predictor.from_checkpoint(args.checkpoint, clearance_m=clearance_m,
+                                          precision=args.precision)
+    positions = args.load_position_m or [0.1, 0.2, 0.3]
+    table = assess_payloads(predictor, args.depth, args.camera, args.material, args.payload_kg,
+                            positions, roi=args.roi, wheel=args.wheel)
+    return [row.to_dict() for row in table]
+
+
+def cmd_assess_bridge(args) -> int:
+    from defonet.predictor import json_bytes, write_atomic
+
+    _check_outputs(args.json)
+    clearance_m = _clearance(args)
+    if args.checkpoint is not None:
+        source = f"model {args.checkpoint}"
+        rows = _model_bridge_rows(args, clearance_m)
+    else:
+        source = "Euler-Bernoulli beam (physics)"
+        rows = _physics_bridge_rows(args, clearance_m)
+    lines = [f"defonet assess-bridge: {args.material}, {source}, clearance "
+             f"{clearance_m * 1000:.1f} mm",
+             f"{'payload kg':>10} {'load at m':>9} {'deflection mm':>13}  verdict"]
+    for row in rows:
+        sag = row["max_deflection_m"]
+        sag_text = "unknown" if sag is None else f"{sag * 1000:.2f}"
+        position = row["load_position_m"]
+        position_text = "-" if position is None else f"{position:.3f}"
+        label = "SAFE" if row["verdict"]["safe"] else "UNSAFE"
+        lines.append(f"{row['payload_kg']:>10g} {position_text:>9} {sag_text:>13}  {label}")
+    if args.json is not None:
+        write_atomic(args.json, json_bytes({"material": args.material, "source": source,
+                                            "clearance_m": clearance_m, "rows": rows}))
+        lines.append(f"wrote {args.json}")
+    print("\n".join(lines))
+    return 0
+
+
+def cmd_route(args) -> int:
+    from defonet.planning.route import DEFORMATION_SOURCES, format_route, plan_route, plot_route
+    from defonet.planning.terrain import load_terrain
+    from defonet.predictor import json_bytes, write_atomic
+
+    _check_outputs(args.png, args.json)
+    terrain = load_terrain(args.map)
+    deformation = DEFORMATION_SOURCES[args.physics]()
+    source = f"{args.physics} sink/sag"
+    if args.checkpoint:
+        from defonet.predictor import Predictor, model_deformation
+
+        predictors = {}
+        for item in args.checkpoint:
+            kind, sep, path = item.partition("=")
+            if not sep or kind not in ("bridge", "foam") or not path:
+                raise UserError(f"--checkpoint {item!r}: expected bridge=PATH or foam=PATH")
+            predictors[kind] = Predictor.from_checkpoint(path, precision=args.precision)
+        deformation = model_deformation(predictors, args.map.parent, fallback=deformation)
+        source = f"model for {', '.join(sorted(predictors))} views, else {source}"
+    plan = plan_route(terrain, deformation, args.payload_kg, _clearance(args))
+    if args.json is not None:
+        write_atomic(args.json, json_bytes({"map": str(args.map), **plan.to_dict()}))
+    if args.png is not None:
+        plot_route(terrain, plan, args.png)
+    print(f"defonet route: {args.map} ({source})")
+    print(format_route(plan))
+    for path in (args.json, args.png):
+        if path is not None:
+            print(f"wrote {path}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

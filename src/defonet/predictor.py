@@ -1,0 +1,478 @@
+"""The robot-facing predictor: depth image + material + load → deformed shape and verdict.
+
+A robot stack needs nothing from training to use it:
+
+```python
+from defonet.predictor import Predictor
+predictor = Predictor.from_checkpoint("models/bridge/generator.pt")
+result = predictor.predict("depth.png", "camera.yaml", material="plywood", payload_kg=5,
+                           load_position_m=0.3, roi=((0, -0.2, -0.1), (0.6, 0.2, 0.05)))
+result.verdict.safe, result.max_deflection_m, result.timings_ms
+```
+
+The depth image goes through exactly the dataset's code path (`geometry.depth.load_depth_image`
+then `depth_to_occupancy`: back-project → points inside the region of interest → occupancy on
+the checkpoint's grid), so a
+real Kinect frame and a synthetic training view are treated alike. The camera pose must be given
+in the frame the model was trained in (left support at x = 0, top of the body at z = 0).
+
+Max deflection is measured against the *observed* surface: per (x, y) column the highest
+back-projected point is the undeformed top, the network's output gives the deformed top
+(geometry.readout), and their largest difference is the sag. So the reference is the sensor
+itself, not a second network pass.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from defonet.errors import UserError
+from defonet.geometry.grid import GridSpec
+from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess, check_clearance_m
+
+Box = tuple[Sequence[float], Sequence[float]]
+
+
+@dataclass
+class PredictionResult:
+    """One prediction. Grids are `[ix, iy, iz]` arrays on `grid`."""
+
+    grid: GridSpec
+    input_occupancy: np.ndarray  # bool R³, what the depth view saw
+    output: np.ndarray  # float32 R³: TSDF (voxel units) or occupancy probability
+    output_kind: str  # "tsdf" | "occupancy"
+    occupancy: np.ndarray  # bool R³, the predicted deformed body
+    max_deflection_m: float
+    max_deflection_voxels: float
+    x_m: float
+    y_m: float
+    verdict: Verdict
+    condition: dict
+    n_points: int
+    timings_ms: dict = field(default_factory=dict)
+    #: (R, R) observed top height (m) and predicted deformed top height (m), NaN where unknown
+    observed_top_m: np.ndarray | None = None
+    predicted_top_m: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-able summary (no grids)."""
+        return {
+            "max_deflection_m": _finite_or_none(self.max_deflection_m),
+            "max_deflection_voxels": _finite_or_none(self.max_deflection_voxels),
+            "x_m": _finite_or_none(self.x_m),
+            "y_m": _finite_or_none(self.y_m),
+            "verdict": self.verdict.to_dict(),
+            "condition": self.condition,
+            "output_kind": self.output_kind,
+            "grid": self.grid.to_dict(),
+            "n_points": self.n_points,
+            "input_voxels": int(self.input_occupancy.sum()),
+            "predicted_voxels": int(self.occupancy.sum()),
+            "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
+        }
+
+    def summary(self) -> str:
+        """A one-screen, human-readable summary."""
+        cond = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                         for k, v in self.condition.items())
+        lines = [
+            f"condition      {cond}",
+            f"depth points   {self.n_points} in ROI -> {int(self.input_occupancy.sum())} voxels "
+            f"({self.grid.resolution}³, {self.grid.pitch_m * 100:.2f} cm)",
+            f"prediction     {int(self.occupancy.sum())} occupied voxels ({self.output_kind})",
+        ]
+        if math.isfinite(self.max_deflection_m):
+            lines.append(f"max deflection {self.max_deflection_m * 1000:.1f} mm "
+                         f"({self.max_deflection_voxels:.2f} voxels) at x={self.x_m:.3f} m, "
+                         f"y={self.y_m:.3f} m")
+        else:
+            lines.append("max deflection unknown (no column seen and predicted)")
+        lines.append(f"verdict        {self.verdict.label}: {self.verdict.reason}")
+        lines.append("timings        " + ", ".join(f"{k} {v:.1f} ms"
+                                                   for k, v in self.timings_ms.items()))
+        return "\n".join(lines)
+
+    def surface_mesh(self):
+        """The predicted surface as a trimesh (marching cubes on the occupancy, world metres)."""
+        values = self.output if self.output_kind == "occupancy" else self.occupancy
+        return surface_mesh(values, self.grid)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def surface_mesh(values: np.ndarray, grid: GridSpec, level: float = 0.5):
+    """Marching cubes on an occupancy grid (bool, or probability at `level`), world metres.
+
+    A TSDF model's surface is meshed from its occupancy too: a board thinner than a voxel may
+    hold no voxel centre, so its TSDF need not cross zero, while its occupancy is never empty.
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    volume = np.asarray(values, dtype=np.float32)
+    if not volume.max() > level:
+        raise UserError("the predicted grid holds no surface to export (nothing occupied)")
+    # Pad with empty space so bodies touching the grid's faces still give closed surfaces.
+    padded = np.pad(volume, 1, constant_values=0.0)
+    verts, faces, _, _ = marching_cubes(padded, level=level)
+    # padded index p ↔ voxel index p - 1, whose centre sits at origin + (i + 0.5) pitch
+    verts_m = np.asarray(grid.origin_m) + (verts - 1 + 0.5) * grid.pitch_m
+    # skimage winds faces towards increasing values (inwards here); flip for outward normals
+    return trimesh.Trimesh(vertices=verts_m, faces=faces[:, ::-1], process=True)
+
+
+def write_atomic(path: str | Path, data: bytes) -> Path:
+    """Write bytes to a temporary sibling, then rename: readers never see half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+MESH_SUFFIXES = (".ply", ".glb", ".obj", ".stl")
+
+
+def mesh_bytes(mesh, path: str | Path) -> bytes:
+    suffix = Path(path).suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise UserError(f"mesh {path}: unsupported format {suffix!r} (use {', '.join(MESH_SUFFIXES)})")
+    data = mesh.export(file_type=suffix[1:])
+    return data.encode() if isinstance(data, str) else bytes(data)
+
+
+def json_bytes(data: Mapping) -> bytes:
+    return (json.dumps(data, indent=1, allow_nan=False) + "\n").encode()
+
+
+def observed_top_heights_m(points_m: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """(R, R) highest observed z per (x, y) column of the grid; NaN where no point fell."""
+    heights = np.full((grid.resolution, grid.resolution), -np.inf)
+    if len(points_m):
+        ij = np.floor(grid.to_voxel(points_m)[:, :2]).astype(int)
+        ok = np.all((ij >= 0) & (ij < grid.resolution), axis=1)
+        np.maximum.at(heights, (ij[ok, 0], ij[ok, 1]), points_m[ok, 2])
+    heights[~np.isfinite(heights)] = np.nan
+    return heights
+
+
+def points_in_box(points_m: np.ndarray, lower_m, upper_m) -> np.ndarray:
+    lower = np.asarray(lower_m, dtype=float)
+    upper = np.asarray(upper_m, dtype=float)
+    inside = np.all((points_m >= lower) & (points_m <= upper), axis=1)
+    return points_m[inside]
+
+
+def check_roi(roi: Box | Sequence[float] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """ROI as (lower(3,), upper(3,)); accepts a flat [x0 y0 z0 x1 y1 z1] too."""
+    if roi is None:
+        return None
+    flat = np.asarray(roi, dtype=float).reshape(-1)
+    if flat.size != 6 or not np.all(np.isfinite(flat)):
+        raise UserError(f"roi must be 6 numbers x0 y0 z0 x1 y1 z1 (metres), got {roi!r}")
+    lower, upper = flat[:3], flat[3:]
+    if not np.all(upper > lower):
+        raise UserError(f"roi {flat.tolist()} is empty: need x1 > x0, y1 > y0, z1 > z0")
+    return lower, upper
+
+
+def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
+                       grid: GridSpec) -> tuple[float, float, float]:
+    """(max sag m, x_m, y_m) over columns where both surfaces are known; NaN if none."""
+    sag = observed_top_m - predicted_top_m
+    if not np.any(np.isfinite(sag)):
+        return math.nan, math.nan, math.nan
+    i, j = np.unravel_index(np.nanargmax(sag), sag.shape)
+    return float(sag[i, j]), float(grid.centres_m(0)[i]), float(grid.centres_m(1)[j])
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+class Predictor:
+    """A loaded generator plus the depth path and the safety check around it.
+
+    `precision="bf16"` runs the network under CPU bfloat16 autocast in channels-last layout: on
+    CPUs with AMX/AVX-512 bf16 it is several times faster (reports/benchmark.md) and moves the
+    TSDF by < 0.01 voxel.
+    """
+
+    def __init__(self, loaded, clearance_m: float = TURTLEBOT2_CLEARANCE_M,
+                 robot_mass_kg: float | None = None, precision: str = "fp32"):
+        if precision not in PRECISIONS:
+            raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+        self.loaded = loaded
+        self.clearance_m = check_clearance_m(clearance_m)
+        self.robot_mass_kg = robot_mass_kg
+        self.precision = precision
+        self._fast_generator = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, expect_model: str | None = None,
+                        expect_grid: GridSpec | None = None,
+                        clearance_m: float = TURTLEBOT2_CLEARANCE_M,
+                        precision: str = "fp32") -> Predictor:
+        from defonet.models.checkpoint import load_generator
+
+        path = Path(path)
+        if not path.is_file():
+            raise UserError(f"checkpoint not found: {path}")
+        return cls(load_generator(path, expect_model=expect_model, expect_grid=expect_grid),
+                   clearance_m=clearance_m, precision=precision)
+
+    def network(self, input_occupancy: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        """The primary output (B, R, R, R) float32 for input grids and raw condition rows."""
+        if self.precision == "fp32" or not hasattr(self.loaded, "generator"):
+            return np.asarray(self.loaded.predict(input_occupancy, raw), dtype=np.float32)
+        import torch
+
+        encoded = torch.from_numpy(self.loaded.encoder.encode(raw))
+        grids = torch.from_numpy(np.asarray(input_occupancy, dtype=np.float32)).unsqueeze(1)
+        # channels-last lets oneDNN's bf16 3-D convs skip layout reorders (benchmark: ~2x)
+        grids = grids.contiguous(memory_format=torch.channels_last_3d)
+        if self._fast_generator is None:
+            self._fast_generator = self.loaded.generator.eval().to(
+                memory_format=torch.channels_last_3d)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            out = self._fast_generator(grids, encoded)
+        if self.loaded.output_kind == "tsdf":
+            return out["tsdf"].float().numpy()
+        return torch.sigmoid(out["logits"].float()).numpy()
+
+    @property
+    def grid(self) -> GridSpec:
+        return self.loaded.grid
+
+    @property
+    def condition_fields(self):
+        return list(self.loaded.condition_fields)
+
+    # -- conditions -----------------------------------------------------------------------
+    def force_n(self, force_n: float | None, payload_kg: float | None,
+                wheel: str | None = None) -> float:
+        """The load the network is conditioned on: given, or the robot's weight (per wheel)."""
+        if (force_n is None) == (payload_kg is None):
+            raise UserError("give exactly one of force_n and payload_kg")
+        if force_n is not None:
+            force_n = float(force_n)
+            if not (math.isfinite(force_n) and force_n >= 0):
+                raise UserError(f"force_n must be a non-negative number, got {force_n!r}")
+            return force_n
+        from defonet.physics.loads import TURTLEBOT2_MASS_KG, robot_weight_n, wheel_force_n
+
+        mass = TURTLEBOT2_MASS_KG if self.robot_mass_kg is None else self.robot_mass_kg
+        payload_kg = float(payload_kg)
+        if not (math.isfinite(payload_kg) and payload_kg >= 0):
+            raise UserError(f"payload_kg must be a non-negative number, got {payload_kg!r}")
+        if wheel is not None:
+            return float(wheel_force_n(wheel, payload_kg, mass))
+        return float(robot_weight_n(payload_kg, mass))
+
+    def condition(self, material: str, force_n: float, load_position_m: float | None = None,
+                  wheel: str | None = None, **extra) -> dict:
+        """The named condition for the checkpoint's fields (inputs it has no field for are
+        ignored). Foam models trained on one wheel's load need `wheel` to convert a payload."""
+        given = {"material": material, "force_n": force_n, "load_position_m": load_position_m,
+                 "wheel": wheel, **extra}
+        names = [f.name for f in self.condition_fields]
+        condition = {}
+        for spec in self.condition_fields:
+            value = given.get(spec.name)
+            if value is None:
+                raise UserError(f"this checkpoint needs condition {spec.name!r} "
+                                f"(its fields: {names})")
+            if spec.kind == "categorical":
+                value = str(value)
+                if value not in spec.categories:
+                    raise UserError(f"{spec.name}={value!r} is not one the model was trained on: "
+                                    f"{list(spec.categories)}")
+            else:
+                value = float(value)
+            condition[spec.name] = value
+        return condition
+
+    def raw_conditions(self, condition: Mapping) -> np.ndarray:
+        """(1, F) raw row; categories by index. Checked against the training range now."""
+        from defonet.data.conditions import raw_row
+
+        raw = raw_row(self.condition_fields, condition)[None, :]
+        encoder = getattr(self.loaded, "encoder", None)
+        if encoder is not None:
+            encoder.encode(raw)  # raises a one-line UserError for out-of-range values
+        return raw
+
+    # -- depth → occupancy ----------------------------------------------------------------
+    def read_depth(self, depth, camera):
+        """(depth_m (H, W) float32 with NaN holes, PinholeCamera) from arrays or files."""
+        from defonet.geometry.camera import PinholeCamera
+        from defonet.geometry.depth import load_depth_image
+
+        if isinstance(camera, str | Path):
+            camera = PinholeCamera.from_yaml(camera)
+        if isinstance(depth, str | Path):
+            depth = load_depth_image(depth, camera)
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.shape != (camera.height_px, camera.width_px):
+            raise UserError(f"depth image has shape {depth.shape}, the camera is "
+                            f"{camera.width_px}x{camera.height_px} px")
+        return depth, camera
+
+    def depth_points_m(self, depth_m: np.ndarray, camera) -> np.ndarray:
+        """World points of the valid pixels, nudged along their rays exactly as
+        `geometry.depth.depth_to_occupancy` does (1e-3 voxel: no face sits on a voxel plane)."""
+        from defonet.geometry.depth import SURFACE_NUDGE_VOXELS, backproject
+
+        return backproject(depth_m, camera,
+                           depth_offset_m=SURFACE_NUDGE_VOXELS * self.grid.pitch_m)
+
+    def observed_points_m(self, points_m: np.ndarray, roi=None) -> np.ndarray:
+        """The seen surface: the points inside the ROI and the grid."""
+        box = check_roi(roi)
+        lower, upper = (self.grid.origin_m, self.grid.upper_m) if box is None else box
+        return points_in_box(points_m, np.maximum(lower, self.grid.origin_m),
+                             np.minimum(upper, self.grid.upper_m))
+
+    def input_occupancy(self, points_m: np.ndarray, roi=None) -> np.ndarray:
+        """The network's input grid from `depth_points_m`: `depth_to_occupancy`'s own steps
+        (back-project once, reuse the points for the observed surface)."""
+        from defonet.geometry.depth import points_to_occupancy
+
+        box = check_roi(roi)
+        lower, upper = (None, None) if box is None else box
+        return np.asarray(points_to_occupancy(points_m, self.grid, lower, upper), dtype=bool)
+
+    # -- prediction -----------------------------------------------------------------------
+    def predict(self, depth, camera, material: str, force_n: float | None = None,
+                payload_kg: float | None = None, load_position_m: float | None = None,
+                roi=None, wheel: str | None = None, clearance_m: float | None = None,
+                **extra) -> PredictionResult:
+        """Predict the deformed body seen in `depth` under the given load."""
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        force = self.force_n(force_n, payload_kg, wheel)
+        condition = self.condition(material, force, load_position_m, wheel, **extra)
+        raw = self.raw_conditions(condition)
+        clearance = self.clearance_m if clearance_m is None else check_clearance_m(clearance_m)
+        t1 = time.perf_counter()
+        depth_m, camera = self.read_depth(depth, camera)
+        all_points = self.depth_points_m(depth_m, camera)
+        occupancy_in = self.input_occupancy(all_points, roi)
+        points = self.observed_points_m(all_points, roi)
+        t2 = time.perf_counter()
+        output = self.network(occupancy_in[None], raw)[0]
+        t3 = time.perf_counter()
+        result = self._readout(output, occupancy_in, points, condition, clearance)
+        t4 = time.perf_counter()
+        timings.update(conditions=1e3 * (t1 - t0), depth_to_grid=1e3 * (t2 - t1),
+                       network=1e3 * (t3 - t2), readout=1e3 * (t4 - t3), total=1e3 * (t4 - t0))
+        result.timings_ms = timings
+        return result
+
+    def _readout(self, output, occupancy_in, points, condition, clearance) -> PredictionResult:
+        from defonet.geometry.readout import surface_heights_m
+
+        grid = self.grid
+        predicted_top = np.asarray(surface_heights_m(output, grid, self.loaded.readout_kind),
+                                   dtype=float)
+        observed_top = observed_top_heights_m(points, grid)
+        sag_m, x_m, y_m = deflection_readout(observed_top, predicted_top, grid)
+        return PredictionResult(
+            grid=grid, input_occupancy=occupancy_in, output=output,
+            output_kind=self.loaded.output_kind,
+            occupancy=np.asarray(self.loaded.occupancy(output), dtype=bool),
+            max_deflection_m=sag_m, max_deflection_voxels=sag_m / grid.pitch_m,
+            x_m=x_m, y_m=y_m, verdict=assess(sag_m, clearance), condition=condition,
+            n_points=int(len(points)), observed_top_m=observed_top, predicted_top_m=predicted_top,
+        )
+
+
+@dataclass
+class PayloadAssessment:
+    payload_kg: float
+    load_position_m: float | None
+    result: PredictionResult
+
+    def to_dict(self) -> dict:
+        return {"payload_kg": self.payload_kg, "load_position_m": self.load_position_m,
+                **self.result.to_dict()}
+
+
+def assess_payloads(predictor: Predictor, depth, camera, material: str,
+                    payloads_kg: Sequence[float], load_positions_m: Sequence[float | None],
+                    roi=None, wheel: str | None = None) -> list[PayloadAssessment]:
+    """Safe/unsafe for every payload × load position (paper §IV-A). One depth read."""
+    depth_m, camera = predictor.read_depth(depth, camera)
+    all_points = predictor.depth_points_m(depth_m, camera)
+    occupancy_in = predictor.input_occupancy(all_points, roi)
+    points = predictor.observed_points_m(all_points, roi)
+    out = []
+    for payload in payloads_kg:
+        for position in load_positions_m:
+            force = predictor.force_n(None, payload, wheel)
+            condition = predictor.condition(material, force, position, wheel)
+            raw = predictor.raw_conditions(condition)
+            output = predictor.network(occupancy_in[None], raw)[0]
+            result = predictor._readout(output, occupancy_in, points, condition,
+                                        predictor.clearance_m)
+            out.append(PayloadAssessment(float(payload), position, result))
+    return out
+
+
+def model_deformation(predictors: Mapping[str, Predictor], map_dir: str | Path,
+                      fallback=None):
+    """A `planning.route.DeformationFn` that asks a trained model where it can.
+
+    `predictors` maps a region kind ("bridge", "foam") to its Predictor. A deformable region
+    whose map entry carries a `view: {depth, camera, roi, load_position_m}` (paths relative to
+    the map file) is predicted from that depth view: a bridge with the robot at
+    `load_position_m` (default mid-span, the worst place), a foam board under each wheel kind
+    (the worst counts, as in the paper). Other regions go to `fallback` (e.g. closed forms).
+    An unknown result (NaN) stays NaN, which the safety check treats as unsafe.
+    """
+    map_dir = Path(map_dir)
+    cache: dict[tuple[str, float], float] = {}
+
+    def deformation(region, payload_kg: float) -> float:
+        view = region.params.get("view")
+        predictor = predictors.get(region.kind)
+        if view is None or predictor is None:
+            if fallback is None:
+                raise UserError(f"region {region.name!r}: no depth view or no {region.kind} "
+                                f"model, and no fallback")
+            return fallback(region, payload_kg)
+        key = (region.name, float(payload_kg))
+        if key in cache:
+            return cache[key]
+        if not isinstance(view, Mapping) or "depth" not in view or "camera" not in view:
+            raise UserError(f"map: region {region.name!r} view needs depth and camera paths")
+        position = view.get("load_position_m",
+                            region.span_m / 2 if region.kind == "bridge" else None)
+        wheels = ("castor", "side") if region.kind == "foam" else (None,)
+        sags = [
+            predictor.predict(map_dir / view["depth"], map_dir / view["camera"],
+                              material=region.material, payload_kg=payload_kg,
+                              load_position_m=position, roi=view.get("roi"),
+                              wheel=wheel).max_deflection_m
+            for wheel in wheels
+        ]
+        cache[key] = math.nan if any(math.isnan(s) for s in sags) else max(sags)
+        return cache[key]
+
+    return deformation

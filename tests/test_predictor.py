@@ -1,0 +1,182 @@
+"""Predictor: depth image + material + load → deformed grid, max deflection, verdict."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from defonet.errors import UserError
+from defonet.geometry.depth import partial_view_occupancy, render_depth
+from defonet.physics.loads import robot_weight_n
+from defonet.planning.safety import assess
+from defonet.predictor import Predictor, observed_top_heights_m
+from test_predictor_support import (
+    MATERIALS,
+    FemOracle,
+    bridge,
+    bridge_grid,
+    camera,
+    fem_truth,
+    roi,
+    tiny_checkpoint,
+    write_view,
+)
+
+
+@pytest.fixture(scope="module")
+def view(tmp_path_factory):
+    return write_view(tmp_path_factory.mktemp("view"))
+
+
+@pytest.mark.parametrize("material, payload_kg", [("plywood", 0.0), ("plywood", 5.0),
+                                                  ("aluminium", 5.0)])
+def test_verdict_and_deflection_match_the_fem(view, material, payload_kg):
+    """Through the PNG path, the sag read against the observed surface equals the FEM's."""
+    png, cam_yaml = view
+    predictor = Predictor(FemOracle())
+    result = predictor.predict(png, cam_yaml, material=material, payload_kg=payload_kg,
+                               load_position_m=0.3, roi=roi())
+    fem_m, _ = fem_truth(material, robot_weight_n(payload_kg), 0.3)
+    assert result.verdict.safe == assess(fem_m).safe
+    # TSDF readout + mm-quantised depth: within 5 % of a voxel (2.5 mm here)
+    assert result.max_deflection_m == pytest.approx(fem_m, abs=0.05 * predictor.grid.pitch_m)
+    assert result.max_deflection_voxels == pytest.approx(result.max_deflection_m
+                                                         / predictor.grid.pitch_m)
+    assert 0.2 < result.x_m < 0.4  # the sag peaks near the load at 0.3 m
+    assert set(result.timings_ms) >= {"depth_to_grid", "network", "readout", "total"}
+
+
+def test_only_loaded_plywood_is_unsafe(view):
+    png, cam_yaml = view
+    predictor = Predictor(FemOracle())
+    unsafe = {
+        (m, p) for m in MATERIALS for p in (0.0, 5.0)
+        if not predictor.predict(png, cam_yaml, material=m, payload_kg=p, load_position_m=0.3,
+                                 roi=roi()).verdict.safe
+    }
+    assert unsafe == {("plywood", 5.0)}
+
+
+def test_input_grid_is_the_dataset_depth_path(tmp_path):
+    """An in-memory depth array in metres gives exactly the dataset's synthetic input grid."""
+    predictor = Predictor(FemOracle())
+    cam = camera()
+    mesh = bridge().undeformed_mesh()
+    depth = render_depth(mesh, cam)
+    grid = predictor.grid
+    expected = partial_view_occupancy(mesh, cam, grid, None, *roi())
+    got = predictor.input_occupancy(predictor.depth_points_m(depth, cam), roi())
+    assert np.array_equal(got, expected)
+    # the .npy loader path (metres) gives the same grid
+    np.save(tmp_path / "d.npy", depth)
+    depth_npy, _ = predictor.read_depth(tmp_path / "d.npy", cam)
+    points = predictor.depth_points_m(depth_npy, cam)
+    assert np.array_equal(predictor.input_occupancy(points, roi()), expected)
+
+
+def test_observed_top_is_the_undeformed_surface():
+    """Per column, the highest seen point is the plank's top face at z = 0 (scene frame)."""
+    predictor = Predictor(FemOracle())
+    cam = camera()
+    depth = render_depth(bridge().undeformed_mesh(), cam)
+    points = predictor.observed_points_m(predictor.depth_points_m(depth, cam), roi())
+    top = observed_top_heights_m(points, predictor.grid)
+    seen = np.isfinite(top)
+    assert seen.sum() > 20
+    # the 1e-3-voxel nudge along the rays moves the seen top by < 1e-4 m
+    assert np.allclose(top[seen], 0.0, atol=1e-4)
+
+
+def test_force_comes_from_the_payload_or_is_given():
+    predictor = Predictor(FemOracle())
+    assert predictor.force_n(None, 5.0) == pytest.approx(robot_weight_n(5.0))
+    assert predictor.force_n(80.0, None) == 80.0
+    # foam models are trained on one wheel's load: the payload converts per wheel kind
+    from defonet.physics.loads import wheel_force_n
+
+    castor, side = predictor.force_n(None, 5.0, "castor"), predictor.force_n(None, 5.0, "side")
+    assert castor == pytest.approx(wheel_force_n("castor", 5.0)) and castor < side
+    with pytest.raises(UserError, match="exactly one"):
+        predictor.force_n(80.0, 5.0)
+
+
+def test_real_checkpoint_predicts_on_its_grid(tmp_path, view):
+    png, cam_yaml = view
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    predictor = Predictor.from_checkpoint(path)
+    assert predictor.loaded.model_name == "tiny"
+    result = predictor.predict(png, cam_yaml, material="plywood", payload_kg=5.0,
+                               load_position_m=0.3, roi=roi())
+    assert result.output.shape == predictor.grid.shape
+    assert result.input_occupancy.any()
+    assert result.verdict.safe == (np.isfinite(result.max_deflection_m)
+                                   and result.max_deflection_m < result.verdict.clearance_m)
+    json.dumps(result.to_dict(), allow_nan=False)
+    raw = predictor.raw_conditions(result.condition)
+    assert raw[0, 0] == MATERIALS.index("plywood")  # material by name → category index
+
+
+@pytest.mark.parametrize("kwargs, culprit", [
+    (dict(material="plywood", payload_kg=20.0, load_position_m=0.3), "force_n"),
+    (dict(material="plywood", payload_kg=5.0, load_position_m=0.58), "load_position_m"),
+    (dict(material="balsa", payload_kg=5.0, load_position_m=0.3), "balsa"),
+    (dict(material="plywood", payload_kg=5.0), "load_position_m"),
+    (dict(material="plywood", payload_kg=-1.0, load_position_m=0.3), "payload_kg"),
+])
+def test_bad_conditions_are_one_line_user_errors(view, kwargs, culprit):
+    png, cam_yaml = view
+    oracle = FemOracle()
+    with pytest.raises(UserError, match=culprit) as info:
+        Predictor(oracle).predict(png, cam_yaml, roi=roi(), **kwargs)
+    assert "\n" not in str(info.value)
+    assert oracle.calls == 0  # refused before any network time is spent
+
+
+def test_checkpoint_of_another_grid_is_refused(tmp_path):
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    other = bridge_grid()
+    other = type(other)(other.resolution, other.origin_m, other.pitch_m * 2)
+    with pytest.raises(UserError, match="grid"):
+        Predictor.from_checkpoint(path, expect_grid=other)
+    with pytest.raises(UserError, match="paper"):
+        Predictor.from_checkpoint(path, expect_model="paper")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(UserError, match="truncated"):
+        Predictor.from_checkpoint(truncated)
+
+
+def test_roi_that_misses_the_body_is_a_user_error(view):
+    png, cam_yaml = view
+    with pytest.raises(UserError, match="roi"):
+        Predictor(FemOracle()).predict(png, cam_yaml, material="plywood", payload_kg=0.0,
+                                       load_position_m=0.3, roi=((2, 2, 2), (3, 3, 3)))
+
+
+def test_surface_mesh_encloses_the_predicted_voxels(view):
+    png, cam_yaml = view
+    result = Predictor(FemOracle()).predict(png, cam_yaml, material="plywood", payload_kg=5.0,
+                                            load_position_m=0.3, roi=roi())
+    mesh = result.surface_mesh()
+    assert mesh.is_watertight and mesh.volume > 0
+    grid = result.grid
+    occupied = np.argwhere(result.occupancy)
+    lower = grid.to_metres(occupied.min(axis=0))
+    upper = grid.to_metres(occupied.max(axis=0) + 1)
+    assert np.all(mesh.bounds[0] >= lower - 1e-6) and np.all(mesh.bounds[1] <= upper + 1e-6)
+    assert mesh.volume <= result.occupancy.sum() * grid.pitch_m**3
+
+
+def test_bf16_precision_stays_close_to_fp32(tmp_path, view):
+    png, cam_yaml = view
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    kwargs = dict(material="plywood", payload_kg=5.0, load_position_m=0.3, roi=roi())
+    fp32 = Predictor.from_checkpoint(path).predict(png, cam_yaml, **kwargs)
+    bf16 = Predictor.from_checkpoint(path, precision="bf16").predict(png, cam_yaml, **kwargs)
+    # bf16 keeps 8 mantissa bits: the TSDF (|values| <= 3.3 voxels) moves by well under 0.1
+    assert np.abs(bf16.output - fp32.output).max() < 0.1
+    assert bf16.output.dtype == np.float32
+    with pytest.raises(UserError, match="precision"):
+        Predictor.from_checkpoint(path, precision="fp8")
