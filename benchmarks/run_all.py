@@ -1,0 +1,29 @@
+"""Run every benchmark in turn (`make bench`); each prints its table and writes its report.
+
+Benchmarks are never timed tests: shared machines make timings flaky, so figures go into the
+README and reports/ from a run on a quiet machine.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHMARKS = ("bench_fem.py", "bench_model.py", "bench_predict.py", "bench_scale.py")
+
+
+def main() -> int:
+    failed = []
+    for name in BENCHMARKS:
+        print(f"== {name}", flush=True)
+        if subprocess.run([sys.executable, str(HERE / name)]).returncode != 0:
+            failed.append(name)
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,7 @@
+# The paper's layout: binary representation of the discretised values (2**bits levels each).
+kind: binary
+bins: null
+bits:
+  force_n: 2
+  load_position_m: 7
+  material: 2

@@ -1,0 +1,17 @@
+# IcGAN losses (paper §III-C; defaults from the authors' code, DESIGN §2).
+name: icgan
+# Weighted BCE: weight of occupied voxels (1 - alpha for empty ones).
+alpha: 0.85
+# Generator total = beta * L_AE + (1 - beta) * L_gan; beta = 1 is the plain autoencoder.
+beta: 0.95
+# L1 on the TSDF head (voxel units), added to L_AE when model.generator.tsdf_head is on.
+tsdf_weight: 1.0
+# Weight of the near-surface band (|TSDF| < truncation) in that L1, relative to the far field.
+tsdf_band_weight: 1.0
+# WGAN-GP weight and how real/fake are mixed: one weight per sample or per voxel (authors).
+gp_lambda: 10.0
+gp_interpolation: sample
+critic_steps: 1
+# Divide the generator's adversarial term by sqrt(#output values), so beta balances the two
+# terms the same way at every resolution (see models.icgan); false = the raw WGAN term.
+gan_normalise: true

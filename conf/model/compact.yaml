@@ -1,0 +1,18 @@
+# The CPU default: strided encoder convs (2.6x faster than max-pool on CPU, DESIGN §4), small
+# channels and latent, TSDF head on so sub-voxel deflections are resolvable.
+name: compact
+resolution: 64
+generator:
+  channels: [16, 32, 64, 128]
+  latent_dim: 256
+  downsampling: strided
+  tsdf_head: true
+  truncation_voxels: 3.0
+  negative_slope: 0.2
+critic:
+  # Half the generator's widths: the critic's step (3 passes + the gradient penalty's double
+  # backward) otherwise costs 2.5x the generator's on CPU; as a regulariser it needs less.
+  channels: [8, 16, 32, 64]
+  # 0 = with the input, k = after the k-th conv; the paper's choice is the second layer (1).
+  condition_layer: 1
+  negative_slope: 0.2

@@ -1,0 +1,8 @@
+# Adam with the paper's schedule (5e-4 for the first epoch, then 1e-4) and the authors' beta1.
+lr_initial: 5.0e-4
+lr_initial_epochs: 1
+lr: 1.0e-4
+beta1: 0.5
+beta2: 0.999
+# null = the critic follows the generator's schedule (the authors' code); a number fixes it.
+critic_lr: null

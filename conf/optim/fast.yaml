@@ -1,0 +1,10 @@
+# The CPU-budget schedule: a few hundred steps, so a larger generator rate than the paper's.
+# Measured on the bridge set (132 training samples, autoencoder): the paper's 5e-4 -> 1e-4 leaves
+# the TSDF head near its all-empty start after 2 epochs; this reaches val IoU 0.55 in 2 epochs.
+# The critic keeps a WGAN-GP rate: at 1e-3 it diverged (Wasserstein estimate ~190, GP ~68).
+lr_initial: 2.0e-3
+lr_initial_epochs: 1
+lr: 1.0e-3
+critic_lr: 1.0e-4
+beta1: 0.5
+beta2: 0.999

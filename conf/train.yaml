@@ -1,0 +1,25 @@
+# Train the IcGAN (Defo-Net). Usage: python src/train.py +experiment=bridge|foam|generalisation
+# Any group option or value composes on top, e.g. `model=paper trainer=gpu loss.beta=1`.
+defaults:
+  - data: default
+  - model: compact
+  - loss: icgan
+  - condition: continuous
+  - optim: adam
+  - trainer: cpu
+  - logger: mlflow
+  - _self_
+
+# Names the run and its model folder; an experiment sets it (`experiment_name=bridge_ae` for a
+# baseline variant keeps the scenario and its MLflow experiment).
+experiment_name: default
+scenario: ${experiment_name}
+seed: 0
+# null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included);
+# or a path to a Lightning .ckpt.
+ckpt_path: null
+# An input / prediction / target image goes to MLflow every N epochs (0 = never).
+image_every_n_epochs: 5
+
+paths:
+  model_dir: models/${experiment_name}

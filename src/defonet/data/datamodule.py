@@ -1,0 +1,153 @@
+"""The LightningDataModule over one dataset folder.
+
+It opens the dataset (checksums verified, so a corrupt shard is refused before training),
+refuses a grid that does not match the model, fits the condition encoder on the *training*
+split only, and serves batches of tensors. Samples are unpacked on demand from the dataset's
+shard cache (bit-packed occupancy, float16 grids), so memory stays at the size of the shards.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from torch.utils.data import Dataset as TorchDataset
+
+from defonet.data.conditions import ConditionEncoder, build_encoder
+from defonet.data.dataset import Dataset, open_dataset
+from defonet.errors import DataError
+
+#: Grids a batch carries; the TSDFs only when the dataset has them.
+GRID_KEYS = ("input", "target_fraction", "target_binary", "undeformed_fraction", "undeformed_binary")
+TSDF_KEYS = ("target_tsdf", "undeformed_tsdf")
+
+
+class SplitView(TorchDataset):
+    """One split of a dataset as torch samples (dict of tensors)."""
+
+    def __init__(self, dataset: Dataset, indices: Sequence[int], encoder: ConditionEncoder,
+                 with_tsdf: bool):
+        self.dataset = dataset
+        self.indices = list(indices)
+        self.with_tsdf = with_tsdf
+        raw = dataset.condition_matrix(self.indices)
+        self.raw_conditions = raw
+        self.encoded = encoder.encode(raw) if len(self.indices) else np.zeros((0, encoder.dim))
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        arrays = self.dataset.arrays(self.indices[item])
+        keys = GRID_KEYS + (TSDF_KEYS if self.with_tsdf else ())
+        out = {key: torch.from_numpy(np.asarray(arrays[key], dtype=np.float32)) for key in keys}
+        out["condition"] = torch.from_numpy(self.encoded[item].astype(np.float32))
+        out["raw_condition"] = torch.from_numpy(self.raw_conditions[item].astype(np.float32))
+        out["index"] = torch.tensor(self.indices[item])
+        return out
+
+
+class DefoDataModule(L.LightningDataModule):
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        resolution: int | None = None,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        condition_kind: str = "continuous",
+        condition_bins: int | None = None,
+        condition_bits: Mapping[str, int] | None = None,
+        need_tsdf: bool = False,
+        train_split: str = "train",
+        val_split: str = "val",
+        seed: int = 0,
+        max_train_samples: int | None = None,
+    ):
+        super().__init__()
+        self.path = Path(path)
+        self.resolution = resolution
+        self.batch_size = int(batch_size)
+        self.num_workers = int(num_workers)
+        self.condition_kind = condition_kind
+        self.condition_bins = condition_bins
+        self.condition_bits = dict(condition_bits or {})
+        self.need_tsdf = need_tsdf
+        self.train_split = train_split
+        self.val_split = val_split
+        self.seed = int(seed)
+        self.max_train_samples = max_train_samples
+        self.dataset: Dataset | None = None
+        self.encoder: ConditionEncoder | None = None
+
+    @classmethod
+    def from_config(cls, cfg, need_tsdf: bool) -> DefoDataModule:
+        data = cfg.data
+        return cls(
+            data.path,
+            resolution=int(cfg.model.resolution),
+            batch_size=int(data.batch_size),
+            num_workers=int(data.get("num_workers", 0)),
+            condition_kind=str(cfg.condition.kind),
+            condition_bins=cfg.condition.get("bins"),
+            condition_bits=dict(cfg.condition.get("bits") or {}),
+            need_tsdf=need_tsdf,
+            train_split=str(data.get("train_split", "train")),
+            val_split=str(data.get("val_split", "val")),
+            seed=int(cfg.seed),
+            max_train_samples=data.get("max_train_samples"),
+        )
+
+    # Everything is cheap and deterministic, so every process runs it (DDP-safe, no downloads).
+    def setup(self, stage: str | None = None) -> None:
+        if self.dataset is not None:
+            return
+        dataset = open_dataset(self.path)
+        if self.resolution is not None and dataset.grid.resolution != self.resolution:
+            raise DataError(
+                f"dataset {self.path} has a {dataset.grid.resolution}³ grid but the model is "
+                f"{self.resolution}³ (set model.resolution={dataset.grid.resolution})"
+            )
+        if self.need_tsdf and not dataset.has_tsdf:
+            raise DataError(
+                f"dataset {self.path} has no TSDF targets; use a model without the TSDF head "
+                f"(model.generator.tsdf_head=false)"
+            )
+        train = dataset.indices(self.train_split)
+        val = dataset.indices(self.val_split)
+        if not train:
+            raise DataError(f"dataset {self.path} has no '{self.train_split}' samples")
+        if not val:
+            raise DataError(f"dataset {self.path} has no '{self.val_split}' samples to validate on")
+        if self.max_train_samples:
+            train = train[: int(self.max_train_samples)]
+        self.encoder = build_encoder(
+            self.condition_kind, dataset.condition_fields, dataset.condition_matrix(train),
+            bins=self.condition_bins, bits=self.condition_bits,
+        )
+        self.dataset = dataset
+        with_tsdf = dataset.has_tsdf
+        self.train_set = SplitView(dataset, train, self.encoder, with_tsdf)
+        self.val_set = SplitView(dataset, val, self.encoder, with_tsdf)
+
+    @property
+    def grid(self):
+        return self.dataset.grid
+
+    @property
+    def condition_fields(self):
+        return self.dataset.condition_fields
+
+    def train_dataloader(self) -> DataLoader:
+        generator = torch.Generator().manual_seed(self.seed)
+        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True,
+                          generator=generator, num_workers=self.num_workers,
+                          persistent_workers=self.num_workers > 0, drop_last=False)
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False,
+                          num_workers=self.num_workers, persistent_workers=self.num_workers > 0)

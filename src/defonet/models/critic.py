@@ -1,0 +1,102 @@
+"""The condition-aware Wasserstein critic (paper §III-B).
+
+It scores a (partial input, output) pair stacked as channels. 4³ stride-2 convs with leaky ReLU,
+no batch norm (the gradient penalty is per sample, batch statistics would couple samples), and an
+unbounded linear score (the authors' sigmoid is wrong for a Wasserstein critic). The condition is
+replicated into constant block masks at the resolution of the layer it enters and concatenated
+at `condition_layer`: 0 = beside the input, k = after the k-th conv (the paper's choice is 1, the
+"second layer"), `len(channels)` = after the last conv.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from defonet.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class CriticSpec:
+    resolution: int = 64
+    in_channels: int = 2
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    condition_dim: int = 0
+    condition_layer: int = 1
+    negative_slope: float = 0.2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        n = len(self.channels)
+        if not self.channels or min(self.channels) < 1:
+            raise ConfigError(f"model.critic.channels must be positive integers, got {list(self.channels)}")
+        if self.resolution % (2**n) or self.resolution // (2**n) < 1:
+            raise ConfigError(
+                f"model.critic has {n} stride-2 layers; resolution {self.resolution} must be "
+                f"divisible by 2**{n}"
+            )
+        if not 0 <= self.condition_layer <= n:
+            raise ConfigError(
+                f"model.critic.condition_layer={self.condition_layer} does not exist: the critic "
+                f"has layers 0..{n} (0 = with the input, {n} = after the last conv)"
+            )
+
+    @classmethod
+    def from_config(cls, model_cfg: Mapping, condition_dim: int, in_channels: int) -> CriticSpec:
+        critic = dict(model_cfg["critic"])
+        return cls(
+            resolution=int(model_cfg["resolution"]),
+            in_channels=int(in_channels),
+            channels=tuple(critic["channels"]),
+            condition_dim=int(condition_dim),
+            condition_layer=int(critic.get("condition_layer", 1)),
+            negative_slope=float(critic.get("negative_slope", 0.2)),
+        )
+
+
+def condition_masks(condition: torch.Tensor, resolution: int) -> torch.Tensor:
+    """(B, D) → (B, D, r, r, r): each condition value replicated over a constant block."""
+    b, d = condition.shape
+    return condition.view(b, d, 1, 1, 1).expand(b, d, resolution, resolution, resolution)
+
+
+class Critic(nn.Module):
+    def __init__(self, spec: CriticSpec):
+        super().__init__()
+        self.spec = spec
+        ch = spec.channels
+        convs = []
+        for i, c_out in enumerate(ch):
+            c_in = spec.in_channels if i == 0 else ch[i - 1]
+            if i == spec.condition_layer:
+                c_in += spec.condition_dim
+            convs.append(nn.Conv3d(c_in, c_out, 4, stride=2, padding=1))
+        self.convs = nn.ModuleList(convs)
+        self.act = nn.LeakyReLU(spec.negative_slope)
+        bottom = spec.resolution // (2 ** len(ch))
+        tail_ch = ch[-1] + (spec.condition_dim if spec.condition_layer == len(ch) else 0)
+        self.score = nn.Linear(tail_ch * bottom**3, 1)
+
+    def _with_condition(self, h: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        if not self.spec.condition_dim:
+            return h
+        masks = condition_masks(condition.to(h.dtype), h.shape[-1])
+        return torch.cat([h, masks], dim=1)
+
+    def forward(self, pair: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        """`pair` (B, in_channels, R, R, R), `condition` (B, D) → scores (B,)."""
+        h = pair
+        for i, conv in enumerate(self.convs):
+            if i == self.spec.condition_layer:
+                h = self._with_condition(h, condition)
+            h = self.act(conv(h))
+        if self.spec.condition_layer == len(self.convs):
+            h = self._with_condition(h, condition)
+        return self.score(h.flatten(1)).squeeze(1)
+
+
+def build_critic(model_cfg: Mapping, condition_dim: int, in_channels: int) -> Critic:
+    return Critic(CriticSpec.from_config(model_cfg, condition_dim, in_channels))

@@ -1,0 +1,170 @@
+"""The Defo-Net generator: a conditional 3-D autoencoder with skip connections (paper §III-A).
+
+Encoder: `len(channels)` levels of a 4³ conv + leaky ReLU, each halving the resolution, either by
+a 2³ max-pool after a stride-1 conv (the paper) or by the conv's own stride 2 (DESIGN §4:
+2.6× faster on CPU and more accurate in a fixed time). Two FC layers squeeze the bottom feature
+map into a latent vector and, after the encoded condition is appended, back. The decoder mirrors
+the encoder with 4³ stride-2 transposed convs; before each one the encoder's feature map of the
+same resolution is concatenated (the skip connections). Heads: occupancy logits (sigmoid gives
+the paper's output) and, optionally, a TSDF in voxel units bounded by `truncation_voxels`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from defonet.errors import ConfigError
+
+DOWNSAMPLING = ("maxpool", "strided")
+
+
+@dataclass(frozen=True)
+class GeneratorSpec:
+    resolution: int = 64
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    latent_dim: int = 256
+    condition_dim: int = 0
+    downsampling: str = "strided"
+    tsdf_head: bool = True
+    truncation_voxels: float = 3.0
+    negative_slope: float = 0.2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        if self.downsampling not in DOWNSAMPLING:
+            raise ConfigError(
+                f"model.downsampling={self.downsampling!r} is not one of {list(DOWNSAMPLING)}"
+            )
+        if not self.channels or min(self.channels) < 1:
+            raise ConfigError(f"model.channels must be positive integers, got {list(self.channels)}")
+        levels = len(self.channels)
+        if self.resolution % (2**levels) or self.resolution // (2**levels) < 1:
+            raise ConfigError(
+                f"model.resolution={self.resolution} must be divisible by 2**{levels} "
+                f"(one halving per encoder level)"
+            )
+        if self.latent_dim < 1:
+            raise ConfigError(f"model.latent_dim must be >= 1, got {self.latent_dim}")
+        if self.truncation_voxels <= 0:
+            raise ConfigError(f"model.truncation_voxels must be > 0, got {self.truncation_voxels}")
+
+    @property
+    def bottom_resolution(self) -> int:
+        return self.resolution // (2 ** len(self.channels))
+
+    @property
+    def output_kind(self) -> str:
+        """The primary output a checkpoint predicts: the TSDF when that head exists."""
+        return "tsdf" if self.tsdf_head else "occupancy"
+
+    @classmethod
+    def from_config(cls, model_cfg: Mapping, condition_dim: int) -> GeneratorSpec:
+        gen = dict(model_cfg.get("generator", model_cfg))
+        return cls(
+            resolution=int(model_cfg["resolution"]),
+            channels=tuple(gen["channels"]),
+            latent_dim=int(gen["latent_dim"]),
+            condition_dim=int(condition_dim),
+            downsampling=str(gen.get("downsampling", "strided")),
+            tsdf_head=bool(gen.get("tsdf_head", True)),
+            truncation_voxels=float(gen.get("truncation_voxels", 3.0)),
+            negative_slope=float(gen.get("negative_slope", 0.2)),
+        )
+
+
+class EncoderLevel(nn.Module):
+    def __init__(self, in_ch: int, out_ch: int, downsampling: str, slope: float):
+        super().__init__()
+        if downsampling == "maxpool":
+            # A stride-1 4³ conv keeps the size only with asymmetric padding (1 before, 2 after).
+            self.body = nn.Sequential(
+                nn.ConstantPad3d((1, 2, 1, 2, 1, 2), 0.0),
+                nn.Conv3d(in_ch, out_ch, 4, stride=1),
+                nn.LeakyReLU(slope),
+                nn.MaxPool3d(2),
+            )
+        else:
+            self.body = nn.Sequential(
+                nn.Conv3d(in_ch, out_ch, 4, stride=2, padding=1), nn.LeakyReLU(slope)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.body(x)
+
+
+class Generator(nn.Module):
+    def __init__(self, spec: GeneratorSpec):
+        super().__init__()
+        self.spec = spec
+        ch = spec.channels
+        self.encoder = nn.ModuleList(
+            EncoderLevel(1 if i == 0 else ch[i - 1], ch[i], spec.downsampling, spec.negative_slope)
+            for i in range(len(ch))
+        )
+        bottom = ch[-1] * spec.bottom_resolution**3
+        self.to_latent = nn.Sequential(nn.Linear(bottom, spec.latent_dim), nn.LeakyReLU(spec.negative_slope))
+        self.from_latent = nn.Sequential(
+            nn.Linear(spec.latent_dim + spec.condition_dim, bottom), nn.ReLU()
+        )
+        self.n_heads = 2 if spec.tsdf_head else 1
+        # Decoder level i (deepest first) sees its input concatenated with the encoder's skip of
+        # the same resolution and upsamples ×2; the last one emits the head channels.
+        out_channels = list(reversed(ch[:-1])) + [self.n_heads]
+        in_channels = [ch[-1]] + out_channels[:-1]
+        skips = list(reversed(ch))
+        self.decoder = nn.ModuleList(
+            nn.ConvTranspose3d(c_in + c_skip, c_out, 4, stride=2, padding=1)
+            for c_in, c_skip, c_out in zip(in_channels, skips, out_channels)
+        )
+
+    def encode(self, occupancy: torch.Tensor) -> list[torch.Tensor]:
+        """Feature maps of every encoder level, finest first (the last is the bottom)."""
+        features = []
+        h = occupancy
+        for level in self.encoder:
+            h = level(h)
+            features.append(h)
+        return features
+
+    def bottleneck(self, bottom: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        latent = self.to_latent(bottom.flatten(1))
+        if self.spec.condition_dim:
+            latent = torch.cat([latent, condition.to(latent.dtype)], dim=1)
+        r = self.spec.bottom_resolution
+        return self.from_latent(latent).view(-1, self.spec.channels[-1], r, r, r)
+
+    def decode(self, h: torch.Tensor, skips: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Raw head channels (B, heads, R, R, R) from the bottleneck output and the skips."""
+        for i, (layer, skip) in enumerate(zip(self.decoder, reversed(skips))):
+            h = layer(torch.cat([h, skip], dim=1))
+            if i < len(self.decoder) - 1:
+                h = torch.relu(h)
+        return h
+
+    def forward(self, occupancy: torch.Tensor, condition: torch.Tensor) -> dict[str, torch.Tensor]:
+        """`occupancy` (B, 1, R, R, R) or (B, R, R, R); `condition` (B, condition_dim).
+
+        Returns `logits` (B, R, R, R) of occupancy and, with the TSDF head, `tsdf` in voxel
+        units (tanh-bounded to about ±truncation, like the dataset's clipped targets).
+        """
+        if occupancy.dim() == 4:
+            occupancy = occupancy.unsqueeze(1)
+        skips = self.encode(occupancy)
+        raw = self.decode(self.bottleneck(skips[-1], condition), skips)
+        out = {"logits": raw[:, 0]}
+        if self.spec.tsdf_head:
+            # 10 % headroom so the clipped targets (exactly ±truncation) stay reachable.
+            out["tsdf"] = 1.1 * self.spec.truncation_voxels * torch.tanh(raw[:, 1])
+        return out
+
+
+def build_generator(model_cfg: Mapping, condition_dim: int) -> Generator:
+    return Generator(GeneratorSpec.from_config(model_cfg, condition_dim))
+
+
+def count_parameters(module: nn.Module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))

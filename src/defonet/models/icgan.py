@@ -1,0 +1,230 @@
+"""The IcGAN as a LightningModule with manual optimisation (paper §III, DESIGN §2).
+
+Per training step: `critic_steps` critic updates (Wasserstein loss + gradient penalty), then one
+generator update on β L_AE + (1−β) L_gan. With β = 1 (the autoencoder baseline) the critic is
+never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
+epochs, then `lr`.
+
+Validation reads the maximum deflection (in voxels) off the predicted surface with
+`defonet.geometry.readout` — the TSDF zero crossing when the TSDF head is on (sub-voxel), the
+occupancy centroid otherwise — against the same readout of the target, both relative to the
+undeformed body: `val/deflection_error_vox` is the monitored metric.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import lightning as L
+import torch
+
+from defonet.models.checkpoint import TSDF_OCCUPIED_BELOW_VOXELS
+from defonet.models.critic import build_critic
+from defonet.models.generator import build_generator
+from defonet.models.losses import (
+    critic_loss,
+    generator_total,
+    gradient_penalty,
+    tsdf_l1,
+    weighted_bce,
+)
+
+MONITOR = "val/deflection_error_vox"
+
+
+def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-sample IoU of boolean grids (B, ...); 1 where both are empty."""
+    p = predicted.flatten(1).bool()
+    t = target.flatten(1).bool()
+    inter = (p & t).sum(1).float()
+    union = (p | t).sum(1).float()
+    return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+
+
+class IcGAN(L.LightningModule):
+    def __init__(self, model_cfg: Mapping, loss_cfg: Mapping, optim_cfg: Mapping,
+                 condition_dim: int, pitch_m: float = 1.0):
+        super().__init__()
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        self.model_cfg = dict(model_cfg)
+        self.loss_cfg = dict(loss_cfg)
+        self.optim_cfg = dict(optim_cfg)
+        self.pitch_m = float(pitch_m)
+        self.generator = build_generator(self.model_cfg, condition_dim)
+        self.tsdf_head = self.generator.spec.tsdf_head
+        self.truncation = self.generator.spec.truncation_voxels
+        self.critic = build_critic(self.model_cfg, condition_dim, in_channels=1 + self.generator.n_heads)
+        self.beta = float(self.loss_cfg["beta"])
+        self.adversarial = self.beta < 1.0
+
+    # -- helpers --------------------------------------------------------------------------
+    @property
+    def output_kind(self) -> str:
+        return self.generator.spec.output_kind
+
+    @property
+    def readout_kind(self) -> str:
+        return "tsdf" if self.tsdf_head else "fraction"
+
+    def forward(self, occupancy: torch.Tensor, condition: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.generator(occupancy, condition)
+
+    def _fake_channels(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        channels = [torch.sigmoid(out["logits"])]
+        if self.tsdf_head:
+            channels.append(out["tsdf"] / self.truncation)
+        return torch.stack(channels, dim=1)
+
+    def _real_channels(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        channels = [batch["target_fraction"]]
+        if self.tsdf_head:
+            channels.append(batch["target_tsdf"] / self.truncation)
+        return torch.stack(channels, dim=1)
+
+    def _score(self, x: torch.Tensor, output: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        return self.critic(torch.cat([x.unsqueeze(1), output], dim=1), c)
+
+    def _gan_scale(self, fake: torch.Tensor) -> float:
+        """Keep β meaning the same at every resolution: L_AE is a *mean* over N output values
+        (per-value gradient ~1/N) while the gradient-penalised critic is 1-Lipschitz over the
+        whole grid (per-value gradient ~1/√N). Without 1/√N the adversarial term outweighs
+        L_AE ~√N-fold (20× at 64³) and the occupancy collapses to empty early in training."""
+        if not self.loss_cfg.get("gan_normalise", True):
+            return 1.0
+        return float(fake[0].numel()) ** -0.5
+
+    def _ae_terms(self, out, batch) -> dict[str, torch.Tensor]:
+        bce = weighted_bce(out["logits"], batch["target_fraction"], float(self.loss_cfg["alpha"]))
+        terms = {"bce": bce, "loss_ae": bce}
+        if self.tsdf_head:
+            l1 = tsdf_l1(out["tsdf"], batch["target_tsdf"],
+                         float(self.loss_cfg.get("tsdf_band_weight", 1.0)), self.truncation)
+            terms["tsdf_l1"] = l1
+            terms["loss_ae"] = bce + float(self.loss_cfg.get("tsdf_weight", 1.0)) * l1
+        return terms
+
+    def predicted_occupancy(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        if self.tsdf_head:
+            return out["tsdf"] < TSDF_OCCUPIED_BELOW_VOXELS
+        return out["logits"] >= 0.0
+
+    def predicted_volume(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The grid the readout reads: TSDF (voxel units) or occupancy probability."""
+        return out["tsdf"] if self.tsdf_head else torch.sigmoid(out["logits"])
+
+    def _log_all(self, prefix: str, values: Mapping[str, torch.Tensor], batch_size: int) -> None:
+        for name, value in values.items():
+            self.log(f"{prefix}/{name}", value.detach().float(), on_step=False, on_epoch=True,
+                     batch_size=batch_size, sync_dist=True)
+
+    # -- optimisation ---------------------------------------------------------------------
+    def configure_optimizers(self):
+        betas = (float(self.optim_cfg["beta1"]), float(self.optim_cfg["beta2"]))
+        lr = float(self.optim_cfg["lr_initial"])
+        opt_g = torch.optim.Adam(self.generator.parameters(), lr=lr, betas=betas)
+        opt_d = torch.optim.Adam(self.critic.parameters(), lr=self.critic_lr(lr), betas=betas)
+        return [opt_g, opt_d]
+
+    def current_lr(self) -> float:
+        if self.current_epoch < int(self.optim_cfg["lr_initial_epochs"]):
+            return float(self.optim_cfg["lr_initial"])
+        return float(self.optim_cfg["lr"])
+
+    def critic_lr(self, generator_lr: float) -> float:
+        """The critic follows the generator's schedule unless `optim.critic_lr` fixes it: a
+        WGAN-GP critic diverges (Wasserstein estimate in the hundreds) at rates ~1e-3."""
+        fixed = self.optim_cfg.get("critic_lr")
+        return generator_lr if fixed is None else float(fixed)
+
+    def on_train_epoch_start(self) -> None:
+        lr = self.current_lr()
+        opt_g, opt_d = self.optimizers()
+        for opt, value in ((opt_g, lr), (opt_d, self.critic_lr(lr))):
+            for group in opt.optimizer.param_groups if hasattr(opt, "optimizer") else opt.param_groups:
+                group["lr"] = value
+        self.log("train/lr", lr, on_step=False, on_epoch=True, sync_dist=True)
+        self.log("train/critic_lr", self.critic_lr(lr), on_step=False, on_epoch=True, sync_dist=True)
+
+    def _critic_step(self, batch, opt_d) -> dict[str, torch.Tensor]:
+        x, c = batch["input"], batch["condition"]
+        with torch.no_grad():
+            fake = self._fake_channels(self.generator(x, c))
+        real = self._real_channels(batch)
+        d_real = self._score(x, real, c)
+        d_fake = self._score(x, fake, c)
+        gp, grad_norm = gradient_penalty(
+            lambda output: self._score(x, output, c), real, fake,
+            float(self.loss_cfg["gp_lambda"]), str(self.loss_cfg["gp_interpolation"]),
+        )
+        loss_d = critic_loss(d_real, d_fake) + gp
+        opt_d.zero_grad()
+        self.manual_backward(loss_d)
+        opt_d.step()
+        return {"loss_d": loss_d, "gp": gp, "gp_grad_norm": grad_norm,
+                "wasserstein": (d_real - d_fake).mean()}
+
+    def training_step(self, batch, batch_idx):
+        opt_g, opt_d = self.optimizers()
+        x, c = batch["input"], batch["condition"]
+        logs: dict[str, torch.Tensor] = {}
+        if self.adversarial:
+            self.critic.requires_grad_(True)
+            for _ in range(int(self.loss_cfg["critic_steps"])):
+                logs.update(self._critic_step(batch, opt_d))
+            # The generator step must not leave gradients in (or spend time on) the critic.
+            self.critic.requires_grad_(False)
+        out = self.generator(x, c)
+        terms = self._ae_terms(out, batch)
+        fake_scores = None
+        if self.adversarial:
+            fake = self._fake_channels(out)
+            fake_scores = self._score(x, fake, c) * self._gan_scale(fake)
+        loss_g = generator_total(terms["loss_ae"], fake_scores, self.beta)
+        opt_g.zero_grad()
+        self.manual_backward(loss_g)
+        opt_g.step()
+        if self.adversarial:
+            self.critic.requires_grad_(True)
+            logs["loss_gan"] = -fake_scores.mean()
+        logs.update(terms)
+        logs["loss_g"] = loss_g
+        logs["iou"] = iou(self.predicted_occupancy(out), batch["target_binary"]).mean()
+        self._log_all("train", logs, x.shape[0])
+        return loss_g.detach()
+
+    # -- validation -----------------------------------------------------------------------
+    def deflection_errors_vox(self, out, batch) -> dict[str, torch.Tensor]:
+        from defonet.geometry.readout import max_deflection_voxels_torch
+
+        kind = self.readout_kind
+        if self.tsdf_head:
+            undeformed, target = batch["undeformed_tsdf"], batch["target_tsdf"]
+        else:
+            undeformed, target = batch["undeformed_fraction"], batch["target_fraction"]
+        predicted = self.predicted_volume(out).float()
+        truth = max_deflection_voxels_torch(undeformed, target, kind).float()
+        guess = max_deflection_voxels_torch(undeformed, predicted, kind).float()
+        undefined = torch.isnan(guess)
+        # A prediction with no readable surface counts as "no deflection" (the do-nothing
+        # answer), and the share of such predictions is logged so it cannot hide.
+        guess = torch.where(undefined, torch.zeros_like(guess), guess)
+        truth = torch.nan_to_num(truth, nan=0.0)
+        return {"error": (guess - truth).abs(), "baseline": truth.abs(),
+                "undefined": undefined.float(), "predicted": guess, "truth": truth}
+
+    def validation_step(self, batch, batch_idx):
+        x, c = batch["input"], batch["condition"]
+        out = self.generator(x, c)
+        n = x.shape[0]
+        terms = self._ae_terms(out, batch)
+        terms["iou"] = iou(self.predicted_occupancy(out), batch["target_binary"]).mean()
+        d = self.deflection_errors_vox(out, batch)
+        terms["deflection_error_vox"] = d["error"].mean()
+        terms["deflection_error_m"] = d["error"].mean() * self.pitch_m
+        terms["baseline_deflection_error_vox"] = d["baseline"].mean()
+        terms["readout_undefined_fraction"] = d["undefined"].mean()
+        self._log_all("val", terms, n)
+        self.log("val/deflection_error_max_vox", d["error"].max(), on_step=False, on_epoch=True,
+                 reduce_fx="max", batch_size=n, sync_dist=True)
+        return terms["deflection_error_vox"]

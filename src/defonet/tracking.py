@@ -1,0 +1,110 @@
+"""MLflow set-up (DESIGN §6): tracking URI, experiment, run tags, artifacts, figures.
+
+The default store is embedded: `sqlite:///mlflow.db` with artifacts in `mlartifacts/` (MLflow
+rejects plain-folder stores now). Both come from the config, whose defaults read the
+`MLFLOW_TRACKING_URI` / `MLFLOW_ARTIFACT_ROOT` environment variables. The URI is always passed
+explicitly to Lightning's `MLFlowLogger`, never left to a process-wide default.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
+DEFAULT_ARTIFACT_ROOT = "mlartifacts"
+PARENT_RUN_TAG = "mlflow.parentRunId"
+#: MLflow refuses param values longer than this.
+MAX_PARAM_CHARS = 6000
+
+
+def git_commit(repo_dir: str | Path | None = None) -> str:
+    """The checked-out commit (with `-dirty` when the tree has changes), or "unknown"."""
+    cwd = str(repo_dir or Path(__file__).resolve().parents[2])
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{commit}-dirty" if dirty else commit
+
+
+def artifact_uri(location: str | Path) -> str:
+    """A folder (relative to the working directory) or URI → an absolute artifact URI."""
+    text = str(location)
+    if "://" in text or text.startswith("file:"):
+        return text
+    return Path(text).resolve().as_uri()
+
+
+def run_tags(dataset_hash: str, scenario: str, parent_run_id: str | None = None,
+             extra: Mapping[str, str] | None = None) -> dict[str, str]:
+    tags = {"git_commit": git_commit(), "dataset_hash": dataset_hash, "scenario": scenario}
+    if parent_run_id:
+        # MLflow's own nesting tag: the UI shows the run under its parent (one per sweep study).
+        tags[PARENT_RUN_TAG] = parent_run_id
+    tags.update({k: str(v) for k, v in (extra or {}).items()})
+    return tags
+
+
+def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str | Path,
+                tags: Mapping[str, str], run_name: str | None = None, run_id: str | None = None):
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    return MLFlowLogger(
+        experiment_name=experiment_name,
+        run_name=run_name,
+        tracking_uri=tracking_uri,
+        tags=dict(tags),
+        artifact_location=artifact_uri(artifact_location),
+        run_id=run_id,
+        log_model=False,
+    )
+
+
+def loggable_params(flat: Mapping[str, object]) -> dict[str, str]:
+    """Flattened config → MLflow params (strings, None shown as "null", long values cut)."""
+    out = {}
+    for key, value in flat.items():
+        text = "null" if value is None else str(value)
+        out[key] = text[:MAX_PARAM_CHARS]
+    return out
+
+
+def run_exists(tracking_uri: str, run_id: str) -> bool:
+    from mlflow.tracking import MlflowClient
+
+    try:
+        MlflowClient(tracking_uri=tracking_uri).get_run(run_id)
+    except Exception:  # unknown run, other store
+        return False
+    return True
+
+
+def prediction_figure(input_grid: np.ndarray, predicted: np.ndarray, target: np.ndarray,
+                      title: str = "", predicted_label: str = "prediction"):
+    """Side view (x along, z up) through the middle y slice: input / prediction / target."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.2), dpi=100)
+    mid = input_grid.shape[1] // 2
+    panels = [("input (partial view)", input_grid), (predicted_label, predicted), ("target", target)]
+    for k, (name, grid) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, k + 1)
+        ax.imshow(np.asarray(grid, dtype=float)[:, mid, :].T, origin="lower", cmap="viridis",
+                  interpolation="nearest")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("x (voxels)")
+        ax.set_ylabel("z (voxels)")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig

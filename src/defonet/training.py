@@ -1,0 +1,345 @@
+"""Train the IcGAN from a composed Hydra config: `train(cfg) -> TrainResult`.
+
+The entry script `src/train.py` and the sweeps call this same function. It validates the config
+before any work starts, fits the condition encoder on the training split, trains with Lightning
+(manual optimisation, see `models.icgan`), logs to MLflow, and keeps in `cfg.paths.model_dir`:
+
+```
+generator.pt          best generator (weights_only-safe, see models.checkpoint), atomic
+train_metrics.json    best and last epoch metrics, throughput, atomic
+train_config.yaml     the resolved config
+mlflow_run_id         the MLflow run, continued when resuming
+lightning/best.ckpt   Lightning checkpoints; lightning/last.ckpt resumes with `ckpt_path=last`
+```
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from omegaconf import DictConfig, OmegaConf
+
+from defonet.config import flatten, require
+from defonet.data.conditions import KINDS
+from defonet.data.datamodule import DefoDataModule
+from defonet.errors import ConfigError, UserError
+from defonet.models.checkpoint import save_generator
+from defonet.models.critic import CriticSpec
+from defonet.models.generator import GeneratorSpec
+from defonet.models.icgan import MONITOR, IcGAN
+from defonet.models.losses import INTERPOLATION
+
+GENERATOR_FILE = "generator.pt"
+METRICS_FILE = "train_metrics.json"
+CONFIG_FILE = "train_config.yaml"
+LIGHTNING_DIR = "lightning"
+RUN_ID_FILE = "mlflow_run_id"
+
+
+@dataclass
+class TrainResult:
+    monitor_value: float
+    checkpoint_path: Path
+    run_id: str
+    metrics: dict = field(default_factory=dict)
+
+
+# -- config validation -----------------------------------------------------------------------
+def validate_config(cfg: DictConfig) -> None:
+    """Every value a user can get wrong, checked before any work starts (one-line errors)."""
+    loss = cfg.loss
+    for name in ("alpha", "beta"):
+        value = float(loss[name])
+        require(0.0 <= value <= 1.0, f"loss.{name}={value} must lie in [0, 1]")
+    require(float(loss.gp_lambda) >= 0, f"loss.gp_lambda={loss.gp_lambda} must be >= 0")
+    require(float(loss.tsdf_weight) >= 0, f"loss.tsdf_weight={loss.tsdf_weight} must be >= 0")
+    band = float(loss.get("tsdf_band_weight", 1.0))
+    require(band > 0, f"loss.tsdf_band_weight={band} must be > 0")
+    require(int(loss.critic_steps) >= 1, f"loss.critic_steps={loss.critic_steps} must be >= 1")
+    require(loss.gp_interpolation in INTERPOLATION,
+            f"loss.gp_interpolation={loss.gp_interpolation!r} is not one of {list(INTERPOLATION)}")
+    require(cfg.condition.kind in KINDS,
+            f"condition.kind={cfg.condition.kind!r} is not one of {list(KINDS)}")
+    if cfg.condition.get("bins") is not None:
+        require(int(cfg.condition.bins) >= 1, f"condition.bins={cfg.condition.bins} must be >= 1")
+    optim = cfg.optim
+    for name in ("lr", "lr_initial"):
+        require(float(optim[name]) > 0, f"optim.{name}={optim[name]} must be > 0")
+    for name in ("beta1", "beta2"):
+        require(0.0 <= float(optim[name]) < 1.0, f"optim.{name}={optim[name]} must lie in [0, 1)")
+    require(int(optim.lr_initial_epochs) >= 0, "optim.lr_initial_epochs must be >= 0")
+    if optim.get("critic_lr") is not None:
+        require(float(optim.critic_lr) > 0, f"optim.critic_lr={optim.critic_lr} must be > 0")
+    require(int(cfg.data.batch_size) >= 1, f"data.batch_size={cfg.data.batch_size} must be >= 1")
+    require(int(cfg.trainer.max_epochs) >= 1, f"trainer.max_epochs={cfg.trainer.max_epochs} must be >= 1")
+    require(int(cfg.image_every_n_epochs) >= 0, "image_every_n_epochs must be >= 0")
+    model_dict = OmegaConf.to_container(cfg.model, resolve=True)
+    # Building the specs checks channels, resolution divisibility and the critic layer.
+    GeneratorSpec.from_config(model_dict, condition_dim=0)
+    CriticSpec.from_config(model_dict, condition_dim=0, in_channels=2)
+    if not cfg.data.get("path"):
+        raise ConfigError("data.path is not set (which dataset to train on?)")
+
+
+def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
+    value = cfg.get("ckpt_path")
+    if value in (None, "", "null"):
+        return None
+    path = model_dir / LIGHTNING_DIR / "last.ckpt" if value == "last" else Path(str(value))
+    if not path.is_file():
+        raise UserError(f"ckpt_path={value}: no checkpoint at {path} to resume from")
+    return path
+
+
+# -- atomic files ----------------------------------------------------------------------------
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _floats(metrics: dict) -> dict[str, float]:
+    out = {}
+    for key, value in metrics.items():
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            continue
+        out[key] = number if math.isfinite(number) else None
+    return out
+
+
+# -- callbacks -------------------------------------------------------------------------------
+class GeneratorExport(Callback):
+    """On every validation that improves the monitored metric, write `generator.pt`; after
+    every epoch rewrite `train_metrics.json`. Its state travels in Lightning checkpoints, so a resumed run
+    only replaces the exported generator when it really beats the earlier best."""
+
+    def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
+                 dataset_hash: str):
+        self.model_dir = Path(model_dir)
+        self.model_cfg = model_cfg
+        self.datamodule = datamodule
+        self.dataset_hash = dataset_hash
+        self.best = math.inf
+        self.best_epoch = -1
+        self.best_metrics: dict = {}
+        self.samples_per_s: float | None = None
+        self.train_seconds = 0.0
+        self._epoch_started = 0.0
+
+    def state_dict(self) -> dict:
+        return {"best": self.best, "best_epoch": self.best_epoch, "best_metrics": self.best_metrics,
+                "train_seconds": self.train_seconds}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.best = float(state["best"])
+        self.best_epoch = int(state["best_epoch"])
+        self.best_metrics = dict(state["best_metrics"])
+        self.train_seconds = float(state.get("train_seconds", 0.0))
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        self._epoch_started = time.perf_counter()
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        seconds = time.perf_counter() - self._epoch_started
+        self.train_seconds += seconds
+        batches = trainer.num_training_batches
+        samples = min(len(self.datamodule.train_set), batches * self.datamodule.batch_size)
+        self.samples_per_s = samples * trainer.world_size / max(seconds, 1e-9)
+        if trainer.logger is not None:
+            trainer.logger.log_metrics({"train/samples_per_s": self.samples_per_s},
+                                       step=trainer.current_epoch)
+        # Here (after this epoch's validation) train/* and val/* are both the current epoch's.
+        if trainer.is_global_zero:
+            self._write_metrics(trainer.current_epoch, _floats(trainer.callback_metrics))
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or MONITOR not in trainer.callback_metrics:
+            return
+        metrics = _floats(trainer.callback_metrics)
+        value = metrics[MONITOR]
+        if value is not None and value < self.best:
+            # train/* here still hold the previous epoch's aggregates: keep val/* only.
+            val_only = {k: v for k, v in metrics.items() if k.startswith("val/")}
+            self.best, self.best_epoch, self.best_metrics = value, trainer.current_epoch, val_only
+            if trainer.is_global_zero:
+                self._save_generator(pl_module)
+
+    def _save_generator(self, pl_module: IcGAN) -> None:
+        dm = self.datamodule
+        save_generator(
+            self.model_dir / GENERATOR_FILE, pl_module.generator,
+            model_cfg=self.model_cfg, encoder=dm.encoder, grid=dm.grid,
+            output_kind=pl_module.output_kind, condition_fields=dm.condition_fields,
+            extra={"dataset_hash": self.dataset_hash, "epoch": self.best_epoch,
+                   MONITOR: self.best, "loss": dict(pl_module.loss_cfg)},
+        )
+
+    def _write_metrics(self, epoch: int, metrics: dict) -> None:
+        report = {
+            "monitor": MONITOR,
+            "best_value": self.best if math.isfinite(self.best) else None,
+            "best_epoch": self.best_epoch,
+            "epochs_run": epoch + 1,
+            "train_seconds": round(self.train_seconds, 3),
+            "samples_per_s": self.samples_per_s,
+            "best": self.best_metrics,
+            "last": metrics,
+        }
+        _atomic_write_text(self.model_dir / METRICS_FILE,
+                           json.dumps(report, indent=1, sort_keys=True) + "\n")
+
+
+class PredictionImages(Callback):
+    """Every N epochs, an image of input / prediction / target for the first val sample."""
+
+    def __init__(self, every_n_epochs: int, datamodule: DefoDataModule):
+        self.every = int(every_n_epochs)
+        self.datamodule = datamodule
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if not self.every or trainer.sanity_checking or not trainer.is_global_zero:
+            return
+        epoch = trainer.current_epoch
+        last = epoch + 1 >= (trainer.max_epochs or 0)
+        if epoch % self.every and not last:
+            return
+        logger = trainer.logger
+        if logger is None or not hasattr(logger, "run_id"):
+            return
+        from defonet.tracking import prediction_figure
+
+        sample = self.datamodule.val_set[0]
+        with torch.no_grad():
+            out = pl_module.generator(sample["input"][None].to(pl_module.device),
+                                      sample["condition"][None].to(pl_module.device))
+        predicted = pl_module.predicted_volume(out)[0].cpu().numpy()
+        if pl_module.tsdf_head:
+            target, label = sample["target_tsdf"].numpy(), "predicted TSDF (vox)"
+        else:
+            target, label = sample["target_fraction"].numpy(), "predicted occupancy"
+        fig = prediction_figure(sample["input"].numpy(), predicted, target,
+                                title=f"epoch {epoch}", predicted_label=label)
+        logger.experiment.log_figure(logger.run_id, fig, f"predictions/epoch_{epoch:04d}.png")
+
+
+# -- the entry point ------------------------------------------------------------------------
+def _trainer_kwargs(cfg: DictConfig) -> dict:
+    t = cfg.trainer
+    kwargs = dict(
+        accelerator=str(t.accelerator), devices=t.devices, num_nodes=int(t.get("num_nodes", 1)),
+        strategy=str(t.get("strategy", "auto")), max_epochs=int(t.max_epochs),
+        deterministic=bool(t.deterministic), precision=t.get("precision", 32),
+        log_every_n_steps=int(t.get("log_every_n_steps", 10)),
+        check_val_every_n_epoch=int(t.get("check_val_every_n_epoch", 1)),
+        enable_progress_bar=bool(t.get("enable_progress_bar", False)),
+        enable_model_summary=bool(t.get("enable_model_summary", False)),
+        num_sanity_val_steps=0,
+    )
+    for key in ("max_time", "limit_train_batches", "limit_val_batches"):
+        if t.get(key) is not None:
+            kwargs[key] = t[key]
+    return kwargs
+
+
+def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: bool,
+                 parent_run_id: str | None):
+    if not cfg.logger.get("enabled", True):
+        return None
+    from defonet.tracking import make_logger, run_exists, run_tags
+
+    uri = str(cfg.logger.tracking_uri)
+    run_id_file = model_dir / RUN_ID_FILE
+    run_id = None
+    if resuming and run_id_file.is_file():
+        candidate = run_id_file.read_text().strip()
+        run_id = candidate if run_exists(uri, candidate) else None
+    tags = run_tags(dataset_hash, str(cfg.scenario), parent_run_id,
+                    extra={"experiment_name": str(cfg.experiment_name), "model": str(cfg.model.name)})
+    return make_logger(uri, str(cfg.logger.experiment_name), cfg.logger.artifact_location, tags,
+                       run_name=str(cfg.logger.run_name), run_id=run_id)
+
+
+def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
+          mlflow_parent_run_id: str | None = None) -> TrainResult:
+    validate_config(cfg)
+    model_dir = Path(str(cfg.paths.model_dir))
+    resume = _resume_path(cfg, model_dir)
+    if cfg.trainer.get("threads"):
+        torch.set_num_threads(int(cfg.trainer.threads))
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+
+    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+    datamodule = DefoDataModule.from_config(cfg, need_tsdf=bool(cfg.model.generator.tsdf_head))
+    datamodule.setup("fit")
+    dataset_hash = datamodule.dataset.hash
+    module = IcGAN(model_cfg, OmegaConf.to_container(cfg.loss, resolve=True),
+                   OmegaConf.to_container(cfg.optim, resolve=True),
+                   condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m)
+
+    logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
+    export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash)
+    checkpoints = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="best",
+                                  monitor=MONITOR, mode="min", save_last=True,
+                                  auto_insert_metric_name=False, enable_version_counter=False)
+    callbacks = [checkpoints, export, PredictionImages(cfg.image_every_n_epochs, datamodule),
+                 *extra_callbacks]
+    trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
+                        default_root_dir=str(model_dir), **_trainer_kwargs(cfg))
+
+    run_id = ""
+    if logger is not None and trainer.is_global_zero:
+        from defonet.tracking import loggable_params
+
+        run_id = logger.run_id
+        _log_params(logger, loggable_params(flatten(cfg)))
+        _atomic_write_text(model_dir / RUN_ID_FILE, run_id + "\n")
+    if trainer.is_global_zero:
+        _atomic_write_text(model_dir / CONFIG_FILE, OmegaConf.to_yaml(cfg, resolve=True))
+
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
+
+    metrics = _floats(trainer.callback_metrics)
+    metrics.update({"best/" + k: v for k, v in export.best_metrics.items()})
+    metrics["samples_per_s"] = export.samples_per_s
+    if logger is not None and trainer.is_global_zero:
+        _log_artifacts(logger, model_dir)
+    return TrainResult(monitor_value=float(export.best), checkpoint_path=model_dir / GENERATOR_FILE,
+                       run_id=run_id, metrics=metrics)
+
+
+def _log_params(logger, params: dict[str, str]) -> None:
+    """Log the config as params; in a resumed run (MLflow params are immutable) values that
+    changed, such as `trainer.max_epochs` or `ckpt_path`, go to `resume.<key>` tags instead."""
+    logged = logger.experiment.get_run(logger.run_id).data.params
+    fresh = {k: v for k, v in params.items() if k not in logged}
+    if fresh:
+        logger.log_hyperparams(fresh)
+    for key, value in params.items():
+        if key in logged and logged[key] != value:
+            logger.experiment.set_tag(logger.run_id, f"resume.{key}", value)
+
+
+def _log_artifacts(logger, model_dir: Path) -> None:
+    client, run_id = logger.experiment, logger.run_id
+    for name, folder in ((GENERATOR_FILE, "model"), (METRICS_FILE, "model"), (CONFIG_FILE, "config")):
+        path = model_dir / name
+        if path.is_file():
+            client.log_artifact(run_id, str(path), artifact_path=folder)

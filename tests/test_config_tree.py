@@ -1,0 +1,118 @@
+"""The training config tree: every experiment and option composes; bad values fail in one line
+before any work starts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from defonet.config import compose
+from defonet.errors import ConfigError, UserError
+from defonet.training import validate_config
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ["bridge", "foam", "generalisation"]
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_composes_and_validates(experiment):
+    cfg = compose("train", [f"+experiment={experiment}"])
+    validate_config(cfg)
+    assert cfg.experiment_name == experiment
+    assert cfg.paths.model_dir == f"models/{experiment}"
+    assert cfg.logger.experiment_name == f"defonet-{experiment}"
+    assert cfg.model.name == "compact" and cfg.trainer.accelerator == "cpu"
+    assert cfg.data.path.endswith(experiment)
+
+
+@pytest.mark.parametrize("options", [
+    ["model=paper", "trainer=gpu"],
+    ["trainer=ddp"],
+    ["loss=autoencoder", "experiment_name=bridge_ae"],
+    ["condition=onehot"], ["condition=binary"], ["logger=none"],
+    ["model.critic.condition_layer=0"], ["model.critic.condition_layer=4"],
+])
+def test_options_compose_on_top_of_an_experiment(options):
+    cfg = compose("train", ["+experiment=bridge", *options])
+    validate_config(cfg)
+
+
+def test_paper_model_is_the_faithful_size():
+    cfg = compose("train", ["model=paper"])
+    assert list(cfg.model.generator.channels) == [64, 128, 256, 512]
+    assert cfg.model.generator.latent_dim == 5000
+    assert cfg.model.generator.downsampling == "maxpool"
+
+
+def test_paper_defaults_for_losses_and_optimiser():
+    cfg = compose("train", [])
+    assert (cfg.loss.alpha, cfg.loss.beta, cfg.loss.gp_lambda) == (0.85, 0.95, 10.0)
+    assert (cfg.optim.lr_initial, cfg.optim.lr, cfg.optim.beta1) == (5e-4, 1e-4, 0.5)
+    assert cfg.model.critic.condition_layer == 1  # the paper's "second layer"
+    assert cfg.data.batch_size == 8
+
+
+def test_autoencoder_baseline_keeps_scenario_and_has_its_own_folder():
+    cfg = compose("train", ["+experiment=foam", "loss=autoencoder", "experiment_name=foam_ae"])
+    assert cfg.loss.beta == 1.0
+    assert cfg.paths.model_dir == "models/foam_ae"
+    assert cfg.logger.experiment_name == "defonet-foam"
+    assert cfg.data.path.endswith("foam")
+
+
+def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    assert compose("train", []).logger.tracking_uri == "sqlite:///mlflow.db"
+    assert compose("train", []).logger.artifact_location == "mlartifacts"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:////tmp/other.db")
+    assert compose("train", []).logger.tracking_uri == "sqlite:////tmp/other.db"
+
+
+@pytest.mark.parametrize("override, culprit", [
+    ("loss.alpha=1.5", "loss.alpha"),
+    ("loss.beta=-0.1", "loss.beta"),
+    ("loss.gp_lambda=-1", "loss.gp_lambda"),
+    ("loss.gp_interpolation=pixel", "loss.gp_interpolation"),
+    ("loss.critic_steps=0", "loss.critic_steps"),
+    ("model.critic.condition_layer=7", "condition_layer"),
+    ("condition.kind=gray", "condition.kind"),
+    ("model.generator.downsampling=avgpool", "model.downsampling"),
+    ("model.resolution=40", "divisible"),
+    ("optim.lr=0", "optim.lr"),
+    ("optim.critic_lr=-1", "optim.critic_lr"),
+    ("data.batch_size=0", "data.batch_size"),
+])
+def test_bad_values_fail_in_one_line_naming_the_culprit(override, culprit):
+    cfg = compose("train", ["+experiment=bridge", override])
+    with pytest.raises(ConfigError) as info:
+        validate_config(cfg)
+    assert culprit in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("overrides", [["model=huge"], ["+experiment=moon"], ["trainer.nope"]])
+def test_unknown_options_are_one_line_config_errors(overrides):
+    with pytest.raises(ConfigError) as info:
+        compose("train", overrides)
+    assert "\n" not in str(info.value)
+
+
+def test_entry_script_reports_one_line_and_exit_code_2(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "src" / "train.py"), "+experiment=bridge", "loss.beta=2"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "loss.beta" in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_missing_dataset_is_a_user_error(tmp_path):
+    from defonet.training import train
+
+    cfg = compose("train", ["+experiment=bridge", f"data.path={tmp_path / 'none'}", "logger=none",
+                            f"paths.model_dir={tmp_path / 'm'}"])
+    with pytest.raises(UserError, match="dataset not found"):
+        train(cfg)

@@ -1,0 +1,135 @@
+"""generator.pt: weights_only-safe round trip, identical predictions, refusals in one line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from defonet.data.conditions import build_encoder
+from defonet.data.dataset import ConditionField
+from defonet.errors import UserError
+from defonet.geometry.grid import GridSpec
+from defonet.models.checkpoint import load_generator, save_generator
+from defonet.models.generator import Generator, GeneratorSpec
+
+FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
+          ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
+GRID = GridSpec(16, (-0.05, -0.2, -0.2), 0.025)
+
+
+def model_cfg(channels=(4, 8), tsdf_head=True) -> dict:
+    return {"name": "tiny", "resolution": 16,
+            "generator": {"channels": list(channels), "latent_dim": 8, "downsampling": "strided",
+                          "tsdf_head": tsdf_head, "truncation_voxels": 3.0},
+            "critic": {"channels": [4, 8], "condition_layer": 1}}
+
+
+def saved(tmp_path, channels=(4, 8), tsdf_head=True, seed=0):
+    encoder = build_encoder("continuous", FIELDS, np.array([[0, 60.0, 0.1], [1, 110.0, 0.3]]))
+    torch.manual_seed(seed)
+    cfg = model_cfg(channels, tsdf_head)
+    generator = Generator(GeneratorSpec.from_config(cfg, encoder.dim))
+    path = tmp_path / "generator.pt"
+    save_generator(path, generator, model_cfg=cfg, encoder=encoder, grid=GRID,
+                   output_kind="tsdf" if tsdf_head else "occupancy", condition_fields=FIELDS,
+                   extra={"epoch": 3})
+    return path, generator, encoder
+
+
+def inputs(n=2):
+    rng = np.random.default_rng(1)
+    return rng.random((n, 16, 16, 16)) > 0.8, np.array([[0, 80.0, 0.2], [1, 100.0, 0.15]])[:n]
+
+
+@pytest.mark.parametrize("tsdf_head", [True, False])
+def test_round_trip_gives_identical_predictions(tmp_path, tsdf_head):
+    path, generator, encoder = saved(tmp_path, tsdf_head=tsdf_head)
+    loaded = load_generator(path, expect_model="tiny", expect_grid=GRID)
+    grids, raw = inputs()
+    with torch.no_grad():
+        out = generator.eval()(torch.from_numpy(grids.astype(np.float32)),
+                               torch.from_numpy(encoder.encode(raw)))
+    reference = out["tsdf"] if tsdf_head else torch.sigmoid(out["logits"])
+    prediction = loaded.predict(grids, raw)
+    assert prediction.dtype == np.float32 and prediction.shape == (2, 16, 16, 16)
+    np.testing.assert_array_equal(prediction, reference.numpy())
+    assert loaded.output_kind == ("tsdf" if tsdf_head else "occupancy")
+    assert loaded.readout_kind == ("tsdf" if tsdf_head else "fraction")
+    assert loaded.grid == GRID and loaded.model_name == "tiny"
+    assert [f.name for f in loaded.condition_fields] == ["material", "force_n", "load_position_m"]
+    assert loaded.n_parameters == sum(p.numel() for p in generator.parameters())
+    assert loaded.extra["epoch"] == 3
+
+
+def test_file_is_loadable_with_weights_only(tmp_path):
+    path, _, _ = saved(tmp_path)
+    payload = torch.load(path, weights_only=True)
+    assert set(payload) == {"meta_json", "state_dict"}
+
+
+def test_occupancy_thresholds_follow_the_output_kind(tmp_path):
+    path, _, _ = saved(tmp_path, tsdf_head=True)
+    loaded = load_generator(path)
+    tsdf = np.array([-1.0, 0.2, 0.6, 2.0])
+    np.testing.assert_array_equal(loaded.occupancy(tsdf), [True, True, False, False])
+    path, _, _ = saved(tmp_path, tsdf_head=False)
+    loaded = load_generator(path)
+    np.testing.assert_array_equal(loaded.occupancy(np.array([0.2, 0.5, 0.9])), [False, True, True])
+
+
+def test_encoder_travels_with_the_checkpoint(tmp_path):
+    path, _, _ = saved(tmp_path)
+    loaded = load_generator(path)
+    grids, _ = inputs(1)
+    with pytest.raises(UserError, match="force_n"):
+        loaded.predict(grids, np.array([[0, 500.0, 0.2]]))  # outside the training range
+
+
+def test_truncated_file_is_refused_in_one_line(tmp_path):
+    path, _, _ = saved(tmp_path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(UserError) as info:
+        load_generator(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_missing_file_is_refused(tmp_path):
+    with pytest.raises(UserError, match="not found"):
+        load_generator(tmp_path / "nope.pt")
+
+
+def test_weights_of_another_size_are_refused(tmp_path):
+    path, _, _ = saved(tmp_path, channels=(4, 8))
+    other_dir = tmp_path / "other"
+    other_dir.mkdir()
+    other, _, _ = saved(other_dir, channels=(6, 8))
+    # graft the bigger weights into the first file's description
+    payload = torch.load(path, weights_only=True)
+    payload["state_dict"] = torch.load(other, weights_only=True)["state_dict"]
+    torch.save(payload, path)
+    with pytest.raises(UserError, match="other size"):
+        load_generator(path)
+
+
+def test_other_model_or_grid_is_refused(tmp_path):
+    path, _, _ = saved(tmp_path)
+    with pytest.raises(UserError, match="compact"):
+        load_generator(path, expect_model="compact")
+    with pytest.raises(UserError, match="grid"):
+        load_generator(path, expect_grid=GridSpec(32, GRID.origin_m, GRID.pitch_m))
+    with pytest.raises(UserError, match="grid"):
+        load_generator(path, expect_grid=GridSpec(16, GRID.origin_m, 0.03))
+
+
+def test_input_of_the_wrong_size_is_refused(tmp_path):
+    path, _, _ = saved(tmp_path)
+    loaded = load_generator(path)
+    with pytest.raises(UserError, match="shape"):
+        loaded.predict(np.zeros((1, 8, 8, 8), bool), np.array([[0, 80.0, 0.2]]))
+
+
+def test_save_is_atomic_no_temp_files_left(tmp_path):
+    saved(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["generator.pt"]

@@ -1,0 +1,152 @@
+"""Generator and critic: shapes, parameter counts, skip connections, where the critic sees the
+condition."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from defonet.config import compose
+from defonet.errors import ConfigError
+from defonet.models.critic import Critic, CriticSpec
+from defonet.models.generator import Generator, GeneratorSpec, count_parameters
+
+K3 = 4**3  # every conv and transposed conv has a 4³ kernel
+
+
+def expected_generator_parameters(spec: GeneratorSpec) -> int:
+    """Counted from the architecture's description, independently of the module."""
+    ch = list(spec.channels)
+    heads = 2 if spec.tsdf_head else 1
+    total = 0
+    for c_in, c_out in zip([1] + ch[:-1], ch):  # encoder convs
+        total += c_in * c_out * K3 + c_out
+    bottom = ch[-1] * spec.bottom_resolution**3
+    total += bottom * spec.latent_dim + spec.latent_dim  # FC to the latent
+    total += (spec.latent_dim + spec.condition_dim) * bottom + bottom  # FC back, with condition
+    outs = list(reversed(ch[:-1])) + [heads]
+    ins = [ch[-1]] + outs[:-1]
+    for c_in, c_skip, c_out in zip(ins, reversed(ch), outs):  # decoder, skips concatenated
+        total += (c_in + c_skip) * c_out * K3 + c_out
+    return total
+
+
+def model_spec(name: str, condition_dim: int = 11) -> GeneratorSpec:
+    cfg = compose("train", [f"model={name}"])
+    from omegaconf import OmegaConf
+
+    return GeneratorSpec.from_config(OmegaConf.to_container(cfg.model), condition_dim)
+
+
+def test_compact_model_output_shapes_and_parameter_count():
+    spec = model_spec("compact")
+    torch.manual_seed(0)
+    generator = Generator(spec)
+    out = generator(torch.zeros(2, 64, 64, 64), torch.zeros(2, 11))
+    assert out["logits"].shape == (2, 64, 64, 64)
+    assert out["tsdf"].shape == (2, 64, 64, 64)
+    assert count_parameters(generator) == expected_generator_parameters(spec)
+    # a CPU model: a few million parameters, not hundreds
+    assert count_parameters(generator) < 20_000_000
+
+
+def test_paper_model_size_built_on_the_meta_device():
+    spec = model_spec("paper")
+    assert spec.channels == (64, 128, 256, 512) and spec.latent_dim == 5000
+    with torch.device("meta"):
+        generator = Generator(spec)
+        out = generator(torch.zeros(1, 64, 64, 64), torch.zeros(1, 11))
+    assert out["logits"].shape == (1, 64, 64, 64) and "tsdf" not in out
+    n = count_parameters(generator)
+    assert n == expected_generator_parameters(spec)
+    # the two FC layers alone: 2 · 4³·512 · 5000 ≈ 328 M (DESIGN §2: ~330 M)
+    assert 3.2e8 < n < 4.0e8
+
+
+@pytest.mark.parametrize("downsampling", ["maxpool", "strided"])
+def test_small_paper_style_variant_runs_forward_and_backward(downsampling):
+    spec = GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=16, condition_dim=3,
+                         downsampling=downsampling, tsdf_head=False)
+    generator = Generator(spec)
+    out = generator(torch.rand(2, 16, 16, 16), torch.rand(2, 3))
+    assert out["logits"].shape == (2, 16, 16, 16)
+    out["logits"].mean().backward()
+    assert all(p.grad is not None for p in generator.parameters())
+
+
+def test_skip_connections_carry_encoder_features_to_the_decoder():
+    torch.manual_seed(0)
+    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+                                        condition_dim=2))
+    x = (torch.rand(1, 1, 16, 16, 16) > 0.7).float()
+    skips = generator.encode(x)
+    h = generator.bottleneck(skips[-1], torch.zeros(1, 2))
+    base = generator.decode(h, skips)
+    for level in range(len(skips)):
+        perturbed = [s.clone() for s in skips]
+        perturbed[level] += 1.0
+        changed = generator.decode(h, perturbed)  # same bottleneck: only the skip differs
+        assert not torch.allclose(base, changed), f"skip of level {level} is not connected"
+
+
+def test_condition_changes_the_generator_output():
+    torch.manual_seed(0)
+    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+                                        condition_dim=2))
+    x = torch.rand(1, 16, 16, 16)
+    a = generator(x, torch.tensor([[0.0, 1.0]]))["logits"]
+    b = generator(x, torch.tensor([[1.0, 0.0]]))["logits"]
+    assert not torch.allclose(a, b)
+
+
+def test_tsdf_head_is_bounded_by_the_truncation():
+    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+                                        truncation_voxels=2.0))
+    for p in generator.parameters():
+        torch.nn.init.normal_(p, std=3.0)  # saturate
+    tsdf = generator(torch.rand(1, 16, 16, 16), torch.zeros(1, 0))["tsdf"]
+    assert tsdf.abs().max() <= 2.0 * 1.1 + 1e-5
+    assert tsdf.abs().max() > 2.0  # the clipped targets (±2) are reachable
+
+
+@pytest.mark.parametrize("layer", [0, 1, 2, 3])
+def test_critic_score_depends_on_the_condition_at_every_layer(layer):
+    torch.manual_seed(layer)
+    critic = Critic(CriticSpec(resolution=16, in_channels=2, channels=(4, 8, 8),
+                               condition_dim=3, condition_layer=layer))
+    pair = torch.rand(2, 2, 16, 16, 16)
+    a = critic(pair, torch.tensor([[1.0, 0.0, 0.2]] * 2))
+    b = critic(pair, torch.tensor([[0.0, 1.0, 0.9]] * 2))
+    assert a.shape == (2,)
+    assert not torch.allclose(a, b)
+
+
+def test_critic_is_unbounded_and_has_no_batch_norm():
+    critic = Critic(CriticSpec(resolution=16, channels=(4, 8), condition_dim=1))
+    assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in critic.modules())
+    with torch.no_grad():
+        critic.score.weight.zero_()
+        critic.score.bias.fill_(50.0)
+    assert critic(torch.zeros(1, 2, 16, 16, 16), torch.zeros(1, 1)).item() == pytest.approx(50.0)
+
+
+def test_critic_scores_are_independent_per_sample():
+    # No batch statistics: a sample's score must not depend on its batch mates (the gradient
+    # penalty is per sample).
+    torch.manual_seed(0)
+    critic = Critic(CriticSpec(resolution=16, channels=(4, 8), condition_dim=1))
+    pair, cond = torch.rand(3, 2, 16, 16, 16), torch.rand(3, 1)
+    together = critic(pair, cond)
+    alone = torch.stack([critic(pair[i:i + 1], cond[i:i + 1])[0] for i in range(3)])
+    torch.testing.assert_close(together, alone)
+
+
+@pytest.mark.parametrize("layer", [-1, 5])
+def test_a_critic_layer_that_does_not_exist_is_refused(layer):
+    with pytest.raises(ConfigError, match="condition_layer"):
+        CriticSpec(resolution=64, channels=(4, 8, 16, 32), condition_layer=layer)
+
+
+def test_resolution_must_allow_every_halving():
+    with pytest.raises(ConfigError, match="divisible"):
+        GeneratorSpec(resolution=24, channels=(4, 8, 16, 32))

@@ -1,0 +1,238 @@
+"""Training end to end on a tiny synthetic 16³ dataset: it learns, logs to MLflow, checkpoints,
+resumes, is reproducible, and refuses mismatched or corrupt data in one line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from defonet.config import compose
+from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.errors import UserError
+from defonet.geometry.grid import GridSpec
+from defonet.models.checkpoint import load_generator
+from defonet.models.icgan import iou
+from defonet.training import train
+
+R = 16
+PITCH_M = 0.02
+TRUNCATION = 3.0
+FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
+          ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
+SPAN = (2, 14)  # plank along x, voxels
+WIDTH = (4, 12)  # across y
+TOP_VOX, THICKNESS_VOX = 8.0, 1.5
+STIFFNESS = {"plywood": 2.0, "aluminium": 0.5}  # voxels of sag per 100 N
+
+
+def sag_profile_vox(material: str, force_n: float, position_frac: float) -> np.ndarray:
+    """A smooth sag along x, zero at the supports, peaking near the load position."""
+    x = np.arange(R) + 0.5
+    u = np.clip((x - SPAN[0]) / (SPAN[1] - SPAN[0]), 0, 1)
+    warped = u ** (np.log(0.5) / np.log(position_frac))  # peak moves to the load
+    return STIFFNESS[material] * force_n / 100.0 * np.sin(np.pi * warped)
+
+
+def slab_grids(sag_vox: np.ndarray):
+    """Fraction, conservative binary and TSDF (voxel units) of a plank with top TOP − sag(x)."""
+    z = np.arange(R)
+    zc = z + 0.5
+    fraction = np.zeros((R, R, R), np.float32)
+    tsdf = np.full((R, R, R), TRUNCATION, np.float32)
+    for ix in range(*SPAN):
+        top = TOP_VOX - sag_vox[ix]
+        bottom = top - THICKNESS_VOX
+        column = np.clip(np.minimum(z + 1, top) - np.maximum(z, bottom), 0, 1)
+        distance = np.where(zc > top, zc - top, np.where(zc < bottom, bottom - zc,
+                                                         -np.minimum(zc - bottom, top - zc)))
+        fraction[ix, WIDTH[0]:WIDTH[1], :] = column
+        tsdf[ix, WIDTH[0]:WIDTH[1], :] = np.clip(distance, -TRUNCATION, TRUNCATION)
+    return fraction, fraction > 0, tsdf
+
+
+def top_view(binary: np.ndarray) -> np.ndarray:
+    """What a camera above sees: the topmost occupied voxel of each column."""
+    view = np.zeros_like(binary)
+    filled = binary.any(axis=2)
+    top = R - 1 - np.argmax(binary[:, :, ::-1], axis=2)
+    ix, iy = np.nonzero(filled)
+    view[ix, iy, top[ix, iy]] = True
+    return view
+
+
+def make_dataset(path, n_train=24, n_val=8, seed=0, resolution=R):
+    rng = np.random.default_rng(seed)
+    und_fraction, und_binary, und_tsdf = slab_grids(np.zeros(R))
+    samples = []
+    for i in range(n_train + n_val):
+        material = ("plywood", "aluminium")[i % 2]
+        force_n = float(rng.choice([40.0, 80.0, 120.0]))
+        position = float(rng.choice([0.3, 0.5, 0.7]))
+        fraction, binary, tsdf = slab_grids(sag_profile_vox(material, force_n, position))
+        samples.append(Sample(
+            name=f"s{i:03d}", split="train" if i < n_train else "val",
+            input_occupancy=top_view(und_binary), target_fraction=fraction, target_binary=binary,
+            undeformed_fraction=und_fraction, undeformed_binary=und_binary,
+            condition={"material": material, "force_n": force_n,
+                       "load_position_m": position * (SPAN[1] - SPAN[0]) * PITCH_M},
+            target_tsdf=tsdf, undeformed_tsdf=und_tsdf, meta={"scene": "synthetic"},
+        ))
+    grid = GridSpec(resolution, (0.0, 0.0, 0.0), PITCH_M)
+    return write_dataset(path, samples, grid, FIELDS, samples_per_shard=16)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("data") / "tiny")
+
+
+def tiny_cfg(dataset_path, tmp_path, *overrides):
+    return compose("train", [
+        "+experiment=bridge",
+        f"data.path={dataset_path}",
+        f"paths.model_dir={tmp_path / 'model'}",
+        f"logger.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        f"logger.artifact_location={tmp_path / 'mlartifacts'}",
+        "model.resolution=16",
+        "model.generator.channels=[8,16]",
+        "model.generator.latent_dim=32",
+        "model.critic.channels=[8,16]",
+        "trainer.max_epochs=2",
+        # one thread: on a shared 2-core machine two OpenMP threads per process thrash (7x slower)
+        "trainer.threads=1",
+        "data.batch_size=4",
+        "optim.lr_initial=2e-3",
+        "optim.lr=2e-3",
+        "image_every_n_epochs=1",
+        *overrides,
+    ])
+
+
+class UntrainedScores(Callback):
+    """Scores of the untrained model, taken before the first step."""
+
+    def on_train_start(self, trainer, pl_module):
+        self.train_iou, self.train_bce, self.val_error = self.score(trainer, pl_module)
+
+    def on_train_end(self, trainer, pl_module):
+        self.final_train_iou, self.final_train_bce, self.final_val_error = self.score(trainer,
+                                                                                      pl_module)
+
+    @staticmethod
+    @torch.no_grad()
+    def score(trainer, pl_module):
+        dm = trainer.datamodule
+        ious, bces, errors = [], [], []
+        for batch in dm.train_dataloader():
+            out = pl_module.generator(batch["input"], batch["condition"])
+            ious.append(iou(pl_module.predicted_occupancy(out), batch["target_binary"]).mean())
+            bces.append(pl_module._ae_terms(out, batch)["bce"])
+        for batch in dm.val_dataloader():
+            out = pl_module.generator(batch["input"], batch["condition"])
+            errors.append(pl_module.deflection_errors_vox(out, batch)["error"].mean())
+        return (float(torch.stack(ious).mean()), float(torch.stack(bces).mean()),
+                float(torch.stack(errors).mean()))
+
+
+def test_learning_is_real_on_a_tiny_dataset(dataset, tmp_path):
+    scores = UntrainedScores()
+    cfg = tiny_cfg(dataset, tmp_path, "trainer.max_epochs=20", "image_every_n_epochs=0",
+                   "logger=none")
+    result = train(cfg, extra_callbacks=[scores])
+    assert scores.final_train_bce < 0.5 * scores.train_bce
+    assert scores.final_train_iou > scores.train_iou + 0.3
+    assert scores.final_train_iou > 0.6
+    # reading the deflection off the predicted TSDF beats the untrained model and doing nothing
+    do_nothing = json.loads((tmp_path / "model" / "train_metrics.json").read_text())["best"][
+        "val/baseline_deflection_error_vox"]
+    assert result.monitor_value < scores.val_error
+    assert result.monitor_value < 0.75 * do_nothing
+
+
+def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    result = train(tiny_cfg(dataset, tmp_path))
+    assert result.checkpoint_path.is_file() and result.run_id
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.get_run(result.run_id)
+    assert run.data.params["loss.alpha"] == "0.85"
+    assert run.data.params["model.generator.channels"] == "[8, 16]"
+    assert len(run.data.tags["dataset_hash"]) == 64 and "git_commit" in run.data.tags
+    history = client.get_metric_history(result.run_id, "val/deflection_error_vox")
+    assert len(history) == 2  # one per epoch
+    for name in ("val/iou", "train/gp", "train/loss_d", "train/loss_gan", "train/tsdf_l1",
+                 "val/deflection_error_m", "train/samples_per_s"):
+        assert name in run.data.metrics, name
+    assert result.monitor_value == pytest.approx(min(m.value for m in history))
+    artifacts = {a.path for folder in ("model", "config", "predictions")
+                 for a in client.list_artifacts(result.run_id, folder)}
+    assert {"model/generator.pt", "model/train_metrics.json", "config/train_config.yaml"} <= artifacts
+    assert any(p.startswith("predictions/epoch_") and p.endswith(".png") for p in artifacts)
+    # the exported generator is the best epoch's and predicts on the dataset's grid
+    loaded = load_generator(result.checkpoint_path, expect_model="compact")
+    assert loaded.output_kind == "tsdf" and loaded.grid.resolution == R
+    # resuming continues the same MLflow run
+    resumed = train(tiny_cfg(dataset, tmp_path, "trainer.max_epochs=3", "ckpt_path=last",
+                             "image_every_n_epochs=0"))
+    assert resumed.run_id == result.run_id
+    assert len(client.get_metric_history(result.run_id, "val/deflection_error_vox")) == 3
+    run = client.get_run(result.run_id)
+    assert run.data.params["trainer.max_epochs"] == "2"  # params are immutable in MLflow ...
+    assert run.data.tags["resume.trainer.max_epochs"] == "3"  # ... the resume is recorded
+
+
+def test_same_seed_gives_identical_metrics_and_resume_continues(dataset, tmp_path):
+    first = train(tiny_cfg(dataset, tmp_path / "a", "logger=none"))
+    second = train(tiny_cfg(dataset, tmp_path / "b", "logger=none"))
+    keys = [k for k in first.metrics if k.startswith(("val/", "train/loss"))]
+    assert keys
+    assert {k: first.metrics[k] for k in keys} == {k: second.metrics[k] for k in keys}
+    # resume "b" from its last.ckpt for one more epoch, optimiser state included
+    resumed = train(tiny_cfg(dataset, tmp_path / "b", "logger=none", "trainer.max_epochs=3",
+                             "ckpt_path=last"))
+    report = json.loads((tmp_path / "b" / "model" / "train_metrics.json").read_text())
+    assert report["epochs_run"] == 3
+    assert resumed.monitor_value <= second.monitor_value
+
+
+def test_dataset_grid_other_than_the_model_is_refused(dataset, tmp_path):
+    cfg = tiny_cfg(dataset, tmp_path, "model.resolution=32")
+    with pytest.raises(UserError, match="16³ grid but the model is 32³"):
+        train(cfg)
+
+
+def test_corrupt_shard_is_refused_in_one_line(tmp_path):
+    path = make_dataset(tmp_path / "bad", n_train=4, n_val=2)
+    shard = sorted(path.glob("shard-*.npz"))[0]
+    data = bytearray(shard.read_bytes())
+    data[100] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(UserError) as info:
+        train(tiny_cfg(path, tmp_path))
+    assert "corrupt" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_missing_ckpt_to_resume_is_a_user_error(dataset, tmp_path):
+    with pytest.raises(UserError, match="ckpt_path=last"):
+        train(tiny_cfg(dataset, tmp_path, "ckpt_path=last"))
+
+
+def test_paper_style_occupancy_model_trains_and_exports_occupancy(dataset, tmp_path):
+    # max-pool encoder, no TSDF head: the readout falls back to the occupancy centroid
+    cfg = tiny_cfg(dataset, tmp_path, "logger=none", "model.generator.downsampling=maxpool",
+                   "model.generator.tsdf_head=false", "condition=binary", "loss=autoencoder",
+                   "trainer.max_epochs=1")
+    result = train(cfg)
+    loaded = load_generator(result.checkpoint_path)
+    assert loaded.output_kind == "occupancy" and loaded.readout_kind == "fraction"
+    assert loaded.encoder.kind == "binary"
+    assert np.isfinite(result.monitor_value)
+    assert "train/gp" not in result.metrics  # beta = 1: the critic never ran
+    grids = np.zeros((1, R, R, R), bool)
+    probability = loaded.predict(grids, np.array([[0, 80.0, 0.12]]))
+    assert probability.min() >= 0 and probability.max() <= 1
