@@ -33,7 +33,7 @@ experiments:
   bridge_ae:
     experiment: bridge
     loss: autoencoder
-    max_epochs: 30
+    max_epochs: 20
     overrides: ""
   foam:
     experiment: foam
@@ -43,7 +43,7 @@ experiments:
   foam_ae:
     experiment: foam
     loss: autoencoder
-    max_epochs: 30
+    max_epochs: 20
     overrides: ""
   generalisation:
     experiment: generalisation
@@ -53,7 +53,7 @@ experiments:
   generalisation_ae:
     experiment: generalisation
     loss: autoencoder
-    max_epochs: 30
+    max_epochs: 20
     overrides: ""
 
 # What `evaluate` scores (each against its `_ae` baseline). `overrides` go to src/evaluate.py.

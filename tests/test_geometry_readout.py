@@ -108,3 +108,24 @@ def test_bad_kind_and_shape_are_user_errors():
         surface_heights_m(np.zeros(GRID.shape), GRID, "centroid")
     with pytest.raises(UserError, match="shape"):
         surface_heights_m(np.zeros((4, 4, 4)), GRID, "tsdf")
+
+
+def test_one_ragged_column_does_not_become_the_max_deflection():
+    """A single column a voxel too low is an outlier of the prediction, not the body's sag."""
+    import torch
+
+    from defonet.geometry.readout import max_deflection, max_deflection_voxels_torch
+
+    grid = GridSpec(16, (0.0, 0.0, 0.0), 0.01)
+    z = (np.arange(16) + 0.5)[None, None, :]
+    flat = np.broadcast_to(z - 8.0, grid.shape).astype(np.float32)  # top surface at 8 voxels
+    sagged = flat + 0.4  # the whole top lowered by 0.4 voxel
+    ragged = sagged.copy()
+    ragged[7, 7, :] += 1.0  # one column another voxel lower
+    plain = max_deflection(flat, ragged, grid, "tsdf", smoothing_voxels=0)
+    robust = max_deflection(flat, ragged, grid, "tsdf")
+    assert plain.max_voxels == pytest.approx(1.4, abs=0.05)
+    assert robust.max_voxels == pytest.approx(0.4, abs=0.05)
+    as_torch = max_deflection_voxels_torch(torch.from_numpy(flat)[None],
+                                           torch.from_numpy(ragged)[None], "tsdf")
+    assert float(as_torch[0]) == pytest.approx(robust.max_voxels, abs=1e-4)

@@ -55,8 +55,31 @@ class TrainResult:
 
 
 # -- config validation -----------------------------------------------------------------------
+# Values the checks below convert with float()/int(): a word where a number belongs must name
+# its key, not raise a bare ValueError.
+_FLOAT_KEYS = ("loss.alpha", "loss.beta", "loss.gp_lambda", "loss.tsdf_weight",
+               "optim.lr", "optim.lr_initial", "optim.beta1", "optim.beta2")
+_INT_KEYS = ("loss.critic_steps", "trainer.max_epochs", "data.batch_size", "seed",
+             "optim.lr_initial_epochs")
+
+
+_ABSENT = object()
+
+
+def _require_numbers(cfg: DictConfig) -> None:
+    for key in _FLOAT_KEYS + _INT_KEYS:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+        if value is _ABSENT:
+            continue
+        whole = key in _INT_KEYS
+        if isinstance(value, bool) or not isinstance(value, int if whole else (int, float)):
+            kind = "an integer" if whole else "a number"
+            raise ConfigError(f"{key}={value!r} is not {kind}")
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Every value a user can get wrong, checked before any work starts (one-line errors)."""
+    _require_numbers(cfg)
     loss = cfg.loss
     for name in ("alpha", "beta"):
         value = float(loss[name])

@@ -125,8 +125,12 @@ class DefoDataModule(L.LightningDataModule):
             raise DataError(f"dataset {self.path} has no '{self.val_split}' samples to validate on")
         if self.max_train_samples:
             train = train[: int(self.max_train_samples)]
+        # The encoder's range is the dataset's condition domain (every split): conditions are
+        # inputs a user chooses, not labels, and a random split must not make a test load a
+        # few newtons beyond the lightest training load "out of range". Loads outside what the
+        # dataset covers are still refused when predicting.
         self.encoder = build_encoder(
-            self.condition_kind, dataset.condition_fields, dataset.condition_matrix(train),
+            self.condition_kind, dataset.condition_fields, dataset.condition_matrix(),
             bins=self.condition_bins, bits=self.condition_bits,
         )
         self.dataset = dataset

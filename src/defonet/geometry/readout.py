@@ -27,6 +27,7 @@ validation); the tests hold the two implementations equal.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,19 +137,44 @@ def interior_columns(defined: np.ndarray) -> np.ndarray:
     return inner
 
 
+# A single column's height can be off by a voxel where a predicted surface is ragged; the max
+# over ~4000 columns then reports that outlier instead of the body's sag. A 3×3 median ignores
+# isolated columns and moves a smooth sag's peak by ~curvature/2 (< 0.01 voxel on our planks).
+DEFAULT_SMOOTHING_VOXELS = 1
+
+
+def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
+    """NaN-aware (2r+1)² median of a (..., X, Y) sag map; undefined columns stay NaN."""
+    if radius <= 0:
+        return sag
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    width = 2 * radius + 1
+    pad = [(0, 0)] * (sag.ndim - 2) + [(radius, radius), (radius, radius)]
+    windows = sliding_window_view(np.pad(sag, pad, constant_values=np.nan), (width, width),
+                                  axis=(-2, -1))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows → NaN, as wanted
+        smoothed = np.nanmedian(windows, axis=(-2, -1))
+    return np.where(np.isnan(sag), np.nan, smoothed)
+
+
 def max_deflection(
     undeformed: np.ndarray,
     deformed: np.ndarray,
     grid: GridSpec,
     kind: str,
     occupied_threshold: float | None = None,
+    smoothing_voxels: int = DEFAULT_SMOOTHING_VOXELS,
 ) -> Deflection:
-    """Largest (undeformed − deformed) top height over the interior columns of both grids."""
+    """Largest (undeformed − deformed) top height over the interior columns of both grids,
+    after a (2s+1)² median filter of the sag map (s = `smoothing_voxels`, 0 = none)."""
     before = surface_heights_m(undeformed, grid, kind, occupied_threshold)
     after = surface_heights_m(deformed, grid, kind, occupied_threshold)
     sag = np.where(
         interior_columns(np.isfinite(before) & np.isfinite(after)), before - after, np.nan
     )
+    sag = median_smoothed(sag, smoothing_voxels)
     r = grid.resolution
     with np.errstate(all="ignore"):
         profile = np.where(
@@ -217,8 +243,22 @@ def _heights_torch(values, kind: str, threshold: float):
     return torch.where(has, height, torch.full_like(height, float("nan")))
 
 
+def _median_smoothed_torch(sag, radius: int):
+    import torch
+    import torch.nn.functional as F
+
+    if radius <= 0:
+        return sag
+    width = 2 * radius + 1
+    padded = F.pad(sag.unsqueeze(1), (radius,) * 4, value=float("nan"))
+    windows = F.unfold(padded, width).reshape(sag.shape[0], width * width, *sag.shape[1:])
+    smoothed = torch.nanmedian(windows, dim=1).values
+    return torch.where(torch.isnan(sag), sag, smoothed)
+
+
 def max_deflection_voxels_torch(
-    undeformed, deformed, kind: str, occupied_threshold: float | None = None
+    undeformed, deformed, kind: str, occupied_threshold: float | None = None,
+    smoothing_voxels: int = DEFAULT_SMOOTHING_VOXELS,
 ):
     """Max deflection in voxels per sample of (B, R, R, R) tensors → (B,) float tensor.
 
@@ -243,6 +283,8 @@ def max_deflection_voxels_torch(
         inner[:, -1, :] = False
         inner[:, :, 0] = False
         inner[:, :, -1] = False
+        sag = torch.where(inner, sag, torch.full_like(sag, float("nan")))
+        sag = _median_smoothed_torch(sag, smoothing_voxels)
         flat = sag.reshape(sag.shape[0], -1)
         defined = inner.reshape(sag.shape[0], -1)
         best = torch.where(defined, flat, torch.full_like(flat, -float("inf"))).amax(dim=1)
