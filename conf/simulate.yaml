@@ -7,6 +7,9 @@ defaults:
 out: data/datasets/${dataset.name}
 seed: 0
 n_jobs: 1
+# joblib backend for the FEM processes: null = local processes (loky); "dask" or "ray" run
+# them on a cluster once that package's joblib backend is registered (see README).
+joblib_backend: null
 # null keeps dataset.n_samples; a number overrides it (quick runs).
 n_samples: null
 overwrite: false

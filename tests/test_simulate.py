@@ -197,3 +197,22 @@ def test_foam_dataset_has_wheel_condition_and_sink_under_the_wheel(tmp_path):
         # The sink is largest under the wheel.
         assert meta["max_deflection_x_m"] == pytest.approx(meta["load_position_m"], abs=0.02)
         assert dataset.arrays(i)["input"].any()
+
+
+def test_a_joblib_backend_from_config_gives_the_same_dataset(tmp_path):
+    """The cluster path (dask/ray register joblib backends) is joblib's: any registered backend
+    must give byte-identical shards; an unknown one is a one-line config error."""
+    from defonet.config import compose
+    from defonet.data.simulate import simulate_from_config
+    from defonet.errors import ConfigError
+
+    base = ["dataset=tiny", "n_samples=4", "progress=false", "n_jobs=2"]
+    local = simulate_from_config(compose("simulate", base + [f"out={tmp_path / 'local'}"]))
+    threaded = simulate_from_config(compose("simulate", base + [
+        f"out={tmp_path / 'threads'}", "joblib_backend=threading"]))
+    for shard in sorted(local.glob("shard-*.npz")):
+        assert (threaded / shard.name).read_bytes() == shard.read_bytes()
+    with pytest.raises(ConfigError, match="joblib_backend"):
+        simulate_from_config(compose("simulate", base + [
+            f"out={tmp_path / 'bad'}", "joblib_backend=nonsense"]))
+    assert not (tmp_path / "bad").exists()

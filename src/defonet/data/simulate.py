@@ -524,7 +524,25 @@ def simulate_from_config(cfg) -> Path:
     if plain.get("n_samples") is not None:
         dataset_cfg["n_samples"] = int(plain["n_samples"])
     out = plain.get("out") or f"data/{dataset_cfg.get('name', 'dataset')}"
-    return simulate_dataset(dataset_cfg, out, int(plain.get("seed", 0)),
-                            n_jobs=int(plain.get("n_jobs", 1)),
-                            overwrite=bool(plain.get("overwrite", False)),
-                            progress=bool(plain.get("progress", True)))
+    from joblib import parallel_config
+
+    # A cluster runs the FEM through joblib's own backends (dask, ray) registered by those
+    # packages; nothing here schedules work itself.
+    backend = plain.get("joblib_backend")
+    if backend:
+        from joblib.parallel import BACKENDS
+
+        if backend not in BACKENDS:
+            raise ConfigError(f"joblib_backend={backend!r} is not registered (known: "
+                              f"{', '.join(sorted(BACKENDS))}; dask/ray need their package)")
+    with parallel_config(backend=backend) if backend else _no_context():
+        return simulate_dataset(dataset_cfg, out, int(plain.get("seed", 0)),
+                                n_jobs=int(plain.get("n_jobs", 1)),
+                                overwrite=bool(plain.get("overwrite", False)),
+                                progress=bool(plain.get("progress", True)))
+
+
+def _no_context():
+    from contextlib import nullcontext
+
+    return nullcontext()
