@@ -161,7 +161,7 @@ def write_dataset(
         manifest = _write_shards(staging, samples, grid, condition_fields, samples_per_shard)
         manifest["provenance"] = provenance or {}
         (staging / MANIFEST).write_bytes(_json_bytes(manifest))
-        _swap_into_place(staging, out_dir)
+        replace_folder(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -189,7 +189,9 @@ def _remove_abandoned_siblings(out_dir: Path) -> None:
                 shutil.rmtree(sibling, ignore_errors=True)
 
 
-def _swap_into_place(staging: Path, out_dir: Path) -> None:
+def replace_folder(staging: Path, out_dir: Path) -> None:
+    """Move a finished `staging` folder to `out_dir`, retiring any old one only after the new
+    one is in place, so readers see the old folder or the new one, never a half."""
     if out_dir.exists():
         retired = out_dir.with_name(f"{out_dir.name}.old-{os.getpid()}")
         os.replace(out_dir, retired)

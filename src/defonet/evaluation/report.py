@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet.data.dataset import Dataset
+from defonet.data.dataset import Dataset, replace_folder
 from defonet.errors import ConfigError, DataError, one_line
 from defonet.evaluation import baselines, metrics, plots, scenarios
 
@@ -591,13 +591,7 @@ def write_report_folder(out_dir: Path, metrics_json: dict, result: Evaluation, g
         plots.write_atomic(staging / "metrics.json", _json_bytes(metrics_json))
         plots.write_atomic(staging / "summary.md", experiment_markdown(
             json_safe(metrics_json)).encode())
-        if out_dir.exists():
-            retired = out_dir.with_name(f"{out_dir.name}.old-{os.getpid()}")
-            os.replace(out_dir, retired)
-            os.replace(staging, out_dir)
-            shutil.rmtree(retired, ignore_errors=True)
-        else:
-            os.replace(staging, out_dir)
+        replace_folder(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

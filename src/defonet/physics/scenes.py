@@ -54,8 +54,35 @@ def box_mesh(lower, upper) -> trimesh.Trimesh:
     return trimesh.creation.box(extents=upper - lower, transform=transform)
 
 
+class _LoadedBox:
+    """What both scenes share: a box body in the world frame (x from 0 along the span, y centred,
+    top face at z = 0) and a rectangular load patch centred at (load_position_m,
+    load_offset_y_m). Subclasses are dataclasses with those fields."""
+
+    def _check_load(self, scene: str) -> None:
+        if self.force_n < 0:
+            raise ConfigError(f"{scene}.force_n must be >= 0, got {self.force_n!r}")
+        if len(self.load_patch_m) != 2 or min(self.load_patch_m) <= 0:
+            raise ConfigError(f"{scene}.load_patch_m must be two positive sizes, got "
+                              f"{self.load_patch_m!r}")
+        _patch_inside(scene, self.load_position_m, self.load_offset_y_m, self.load_patch_m,
+                      self.length_m, self.width_m)
+
+    def bounds_m(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([0.0, -self.width_m / 2, -self.thickness_m]),
+                np.array([self.length_m, self.width_m / 2, 0.0]))
+
+    def undeformed_mesh(self) -> trimesh.Trimesh:
+        return box_mesh(*self.bounds_m())
+
+    def patch_bounds_m(self) -> tuple[float, float, float, float]:
+        along, across = self.load_patch_m
+        return (self.load_position_m - along / 2, self.load_position_m + along / 2,
+                self.load_offset_y_m - across / 2, self.load_offset_y_m + across / 2)
+
+
 @dataclass(frozen=True)
-class BridgeScene:
+class BridgeScene(_LoadedBox):
     length_m: float
     width_m: float
     thickness_m: float
@@ -75,29 +102,11 @@ class BridgeScene:
         object.__setattr__(self, "load_patch_m", tuple(float(v) for v in self.load_patch_m))
         _positive("bridge", length_m=self.length_m, width_m=self.width_m,
                   thickness_m=self.thickness_m)
-        if self.force_n < 0:
-            raise ConfigError(f"bridge.force_n must be >= 0, got {self.force_n!r}")
-        if len(self.load_patch_m) != 2 or min(self.load_patch_m) <= 0:
-            raise ConfigError(f"bridge.load_patch_m must be two positive sizes, got "
-                              f"{self.load_patch_m!r}")
-        _patch_inside("bridge", self.load_position_m, self.load_offset_y_m, self.load_patch_m,
-                      self.length_m, self.width_m)
+        self._check_load("bridge")
 
     @property
     def second_moment_m4(self) -> float:
         return self.width_m * self.thickness_m**3 / 12.0
-
-    def bounds_m(self) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([0.0, -self.width_m / 2, -self.thickness_m]),
-                np.array([self.length_m, self.width_m / 2, 0.0]))
-
-    def undeformed_mesh(self) -> trimesh.Trimesh:
-        return box_mesh(*self.bounds_m())
-
-    def patch_bounds_m(self) -> tuple[float, float, float, float]:
-        along, across = self.load_patch_m
-        return (self.load_position_m - along / 2, self.load_position_m + along / 2,
-                self.load_offset_y_m - across / 2, self.load_offset_y_m + across / 2)
 
     def mesh_axes_m(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, x1, y0, y1 = self.patch_bounds_m()
@@ -115,7 +124,7 @@ class BridgeScene:
 
 
 @dataclass(frozen=True)
-class FoamScene:
+class FoamScene(_LoadedBox):
     length_m: float
     width_m: float
     thickness_m: float
@@ -143,25 +152,7 @@ class FoamScene:
         _positive("foam", length_m=self.length_m, width_m=self.width_m,
                   thickness_m=self.thickness_m, fine_step_m=self.fine_step_m,
                   coarse_step_m=self.coarse_step_m)
-        if self.force_n < 0:
-            raise ConfigError(f"foam.force_n must be >= 0, got {self.force_n!r}")
-        if len(self.load_patch_m) != 2 or min(self.load_patch_m) <= 0:
-            raise ConfigError(f"foam.load_patch_m must be two positive sizes, got "
-                              f"{self.load_patch_m!r}")
-        _patch_inside("foam", self.load_position_m, self.load_offset_y_m, self.load_patch_m,
-                      self.length_m, self.width_m)
-
-    def bounds_m(self) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([0.0, -self.width_m / 2, -self.thickness_m]),
-                np.array([self.length_m, self.width_m / 2, 0.0]))
-
-    def undeformed_mesh(self) -> trimesh.Trimesh:
-        return box_mesh(*self.bounds_m())
-
-    def patch_bounds_m(self) -> tuple[float, float, float, float]:
-        along, across = self.load_patch_m
-        return (self.load_position_m - along / 2, self.load_position_m + along / 2,
-                self.load_offset_y_m - across / 2, self.load_offset_y_m + across / 2)
+        self._check_load("foam")
 
     def mesh_axes_m(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, x1, y0, y1 = self.patch_bounds_m()
