@@ -195,8 +195,16 @@ def check_roi(roi: Box | Sequence[float] | None) -> tuple[np.ndarray, np.ndarray
 
 def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
                        grid: GridSpec) -> tuple[float, float, float]:
-    """(max sag m, x_m, y_m) over columns where both surfaces are known; NaN if none."""
+    """(max sag m, x_m, y_m) over columns where both surfaces are known; NaN if none.
+
+    The same rule as `geometry.readout.max_deflection` (and so as training and evaluation):
+    interior columns only, then a 3×3 median of the sag map, so one ragged predicted column
+    or a column holding a side face is not read as the body's sag."""
+    from defonet.geometry.readout import DEFAULT_SMOOTHING_VOXELS, interior_columns, median_smoothed
+
     sag = observed_top_m - predicted_top_m
+    sag = np.where(interior_columns(np.isfinite(sag)), sag, np.nan)
+    sag = median_smoothed(sag, DEFAULT_SMOOTHING_VOXELS)
     if not np.any(np.isfinite(sag)):
         return math.nan, math.nan, math.nan
     i, j = np.unravel_index(np.nanargmax(sag), sag.shape)
