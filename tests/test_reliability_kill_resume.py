@@ -210,7 +210,10 @@ def test_killed_training_resumes_at_the_saved_step_with_its_optimiser_state(tmp_
             assert torch.equal(live["state"][key]["exp_avg"], slot["exp_avg"])
             assert torch.equal(live["state"][key]["exp_avg_sq"], slot["exp_avg_sq"])
     final = _checkpoint_state(last)
-    assert int(final["epoch"]) == saved_epoch + 2 and int(final["global_step"]) > saved_step
+    # Lightning stores the finished epoch or, when its end-of-fit save comes after the epoch
+    # counter advanced, the next one; either way the resumed run trained on to max_epochs.
+    assert int(final["epoch"]) in (saved_epoch + 2, saved_epoch + 3)
+    assert int(final["global_step"]) > saved_step
 
     # One MLflow run, continued (not a second one), and no run left RUNNING.
     assert resumed.run_id == run_id
