@@ -7,19 +7,18 @@ import json
 import pytest
 import trimesh
 
-from defonet.cli import main
 from defonet.physics.loads import robot_weight_n
 from defonet.planning.safety import assess
-from test_predictor_support import FemOracle, fem_truth, roi_flat, tiny_checkpoint, write_view
+from test_predictor_support import (
+    FemOracle,
+    fem_truth,
+    roi_flat,
+    run_cli,
+    tiny_checkpoint,
+    write_view,
+)
 
-
-def run(argv, capsys):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 @pytest.fixture(scope="module")

@@ -8,21 +8,15 @@ from pathlib import Path
 import pytest
 import yaml
 
-from defonet.cli import main
 from defonet.physics.loads import TURTLEBOT2_MASS_KG
 from defonet.physics.materials import get_material
+from test_predictor_support import run_cli
 
 PAPER_MAP = Path(__file__).resolve().parents[1] / "conf" / "maps" / "paper_route.yaml"
 BRIDGE_DATASET = PAPER_MAP.parents[1] / "dataset" / "bridge.yaml"
 
 
-def run(argv, capsys):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 def test_route_loaded_goes_around_and_writes_png_and_json(tmp_path, capsys):

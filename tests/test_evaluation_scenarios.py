@@ -8,16 +8,13 @@ import numpy as np
 import pytest
 
 from defonet.evaluation import scenarios
+from evaluation_support import scored_row
 
 PITCH_M = 0.02
 
 
 def row(method, predicted_m, fem_m, **fields):
-    base = {"method": method, "scene": "bridge", "material": None, "payload_kg": None,
-            "load_position_m": None, "length_m": None, "wheel": None, "pitch_m": PITCH_M,
-            "predicted_max_m": predicted_m, "fem_max_m": fem_m}
-    base.update(fields)
-    return base
+    return scored_row(method, predicted_m, fem_m, PITCH_M, **fields)
 
 
 def fem_deflection_m(material, payload_kg, position_m):

@@ -127,3 +127,15 @@ class FemOracle:
 
     def occupancy(self, output):
         return np.asarray(output) < 0.5
+
+
+def run_cli(argv, capsys):
+    """`defonet` in-process: (exit code, stdout, stderr)."""
+    from defonet.cli import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from defonet.evaluation import report, scenarios
+from evaluation_support import scored_row
 
 ENVIRONMENT = {"platform": "Linux-test", "processor": "x86_64", "cpu_count": 2,
                "python": "3.11.0", "torch": "2.13.0+cpu", "cuda": None}
@@ -17,11 +18,7 @@ PITCH_M = 0.022
 
 
 def row(method, predicted_m, fem_m, **fields):
-    base = {"method": method, "scene": "bridge", "material": None, "payload_kg": None,
-            "load_position_m": None, "length_m": None, "wheel": None, "pitch_m": PITCH_M,
-            "predicted_max_m": predicted_m, "fem_max_m": fem_m}
-    base.update(fields)
-    return base
+    return scored_row(method, predicted_m, fem_m, PITCH_M, **fields)
 
 
 def experiment_metrics(name, scenario, rows, errors_vox):
