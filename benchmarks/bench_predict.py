@@ -115,13 +115,7 @@ def compare(reference: torch.Tensor, output: torch.Tensor) -> dict:
 def bench_torch(name: str, module, batch1, batch16, reps: int, reference=None,
                 autocast: bool = False, channels_last: bool = False, warmup: int = 3,
                 reps16: int | None = None) -> dict:
-    def run(x, c):
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16,
-                                                    enabled=autocast):
-            if channels_last:
-                x = x.contiguous(memory_format=torch.channels_last_3d)
-            return module(x, c)
-
+    run = torch_runner(module, autocast=autocast, channels_last=channels_last)
     row = {"variant": name}
     row["batch1"] = timed_ms(lambda: run(*batch1), reps, warmup=warmup)
     reps16 = max(2, reps // 8) if reps16 is None else reps16
