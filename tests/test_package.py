@@ -43,12 +43,16 @@ def test_user_errors_become_one_line_and_exit_code_2(capsys):
 
 
 def test_product_never_refers_to_shared_folder():
-    offenders = []
-    for folder in ("src", "conf", "tests", "benchmarks"):
-        for path in (ROOT / folder).rglob("*"):
-            if path.is_file() and path.suffix in {".py", ".yaml", ".yml", ".md", ".toml"}:
-                if "../shared" in path.read_text(errors="ignore") and path.name != "test_package.py":
-                    offenders.append(str(path))
+    """Users have no workplace folder beside the clone; the product must not reach for one."""
+    # Built from parts so this test does not itself contain the path it forbids.
+    forbidden = ("/".join(["..", "shared"]), "/".join(["", "work", "shared"]))
+    candidates = [ROOT / name for name in ("Makefile", "pyproject.toml", "dvc.yaml",
+                                           "params.yaml", ".ci/run")]
+    for folder in ("src", "conf", "tests", "benchmarks", "notebooks", "sweeps", "docs"):
+        candidates += [p for p in (ROOT / folder).rglob("*") if p.is_file() and p.suffix in
+                       {".py", ".yaml", ".yml", ".md", ".toml", ".ipynb", ".json"}]
+    offenders = [str(path) for path in candidates if path.is_file()
+                 and any(word in path.read_text(errors="ignore") for word in forbidden)]
     assert not offenders
 
 
