@@ -26,8 +26,11 @@ def expected_generator_parameters(spec: GeneratorSpec) -> int:
     total += (spec.latent_dim + spec.condition_dim) * bottom + bottom  # FC back, with condition
     outs = list(reversed(ch[:-1])) + [heads]
     ins = [ch[-1]] + outs[:-1]
+    coords = 3 if spec.decoder_coordinates else 0
     for c_in, c_skip, c_out in zip(ins, reversed(ch), outs):  # decoder, skips concatenated
-        total += (c_in + c_skip) * c_out * K3 + c_out
+        total += (c_in + c_skip + coords) * c_out * K3 + c_out
+        if spec.decoder_condition and spec.condition_dim:  # FiLM: scale and shift per channel
+            total += (spec.condition_dim + 1) * 2 * c_in
     return total
 
 
@@ -97,6 +100,43 @@ def test_condition_changes_the_generator_output():
     a = generator(x, torch.tensor([[0.0, 1.0]]))["logits"]
     b = generator(x, torch.tensor([[1.0, 0.0]]))["logits"]
     assert not torch.allclose(a, b)
+
+
+def _small(resolution: int = 16, **options) -> Generator:
+    return Generator(GeneratorSpec(resolution=resolution, channels=(4, 8), latent_dim=8,
+                                   condition_dim=2, **options))
+
+
+def test_decoder_film_starts_as_identity_and_then_carries_the_condition_past_the_latent():
+    torch.manual_seed(0)
+    generator = _small(decoder_condition=True)
+    assert count_parameters(generator) == expected_generator_parameters(generator.spec)
+    x = (torch.rand(1, 1, 16, 16, 16) > 0.7).float()
+    skips = generator.encode(x)
+    h = generator.bottleneck(skips[-1], torch.zeros(1, 2))  # one latent for both conditions
+    a, b = torch.tensor([[0.0, 1.0]]), torch.tensor([[1.0, 0.0]])
+    # zero-initialised FiLM: the decoder ignores the condition, as the paper's does
+    assert torch.equal(generator.decode(h, skips, a), generator.decode(h, skips, b))
+    for film in generator.film:
+        torch.nn.init.normal_(film.to_scale_shift.weight, std=0.5)
+    assert not torch.allclose(generator.decode(h, skips, a), generator.decode(h, skips, b))
+
+
+def test_decoder_coordinates_let_a_uniform_feature_map_vary_along_the_span():
+    """A flat plank's features are the same at every x; convolutions alone then give an output
+    that repeats along x with the period of the coarsest cell (4 voxels after two ×2 levels),
+    away from the borders; the coordinate channels break that."""
+    torch.manual_seed(0)
+    spread = {}
+    for coordinates in (False, True):
+        generator = _small(resolution=32, decoder_coordinates=coordinates)
+        assert count_parameters(generator) == expected_generator_parameters(generator.spec)
+        skips = [torch.ones(1, 4, 16, 16, 16), torch.ones(1, 8, 8, 8, 8)]
+        out = generator.decode(torch.ones(1, 8, 8, 8, 8), skips)[0, 0]
+        interior = out[8:25:4, 16, 16]  # one phase of the period along x, inside the borders
+        spread[coordinates] = float(interior.max() - interior.min())
+    assert spread[False] < 1e-6
+    assert spread[True] > 1e-3
 
 
 def test_tsdf_head_is_bounded_by_the_truncation():

@@ -7,6 +7,18 @@ map into a latent vector and, after the encoded condition is appended, back. The
 the encoder with 4³ stride-2 transposed convs; before each one the encoder's feature map of the
 same resolution is concatenated (the skip connections). Heads: occupancy logits (sigmoid gives
 the paper's output) and, optionally, a TSDF in voxel units bounded by `truncation_voxels`.
+
+`decoder_condition` (not in the paper): the condition also modulates every decoder level by
+FiLM, h -> h * (1 + gamma(c)) + beta(c) per channel. With the condition only at the latent, a
+CPU-budget training learnt the mean deflection and ignored the load (the same ~1.1 cm for every
+plywood case). A deflection field is close to a sum of load-dependent amplitudes times
+position-dependent shapes, which is what a per-channel scale on spatial features expresses.
+The FiLM layers start at zero, so an untrained network is the paper's.
+
+`decoder_coordinates` (not in the paper, CoordConv): each decoder level also sees the voxel
+centres' normalised (x, y, z) as three channels. A flat plank's encoder features are the same
+at every x, so without them the position along the span reaches the decoder only through the
+4³ bottom map, and the predicted sag repeated with the period of a 16³ cell instead of bending.
 """
 
 from __future__ import annotations
@@ -32,6 +44,8 @@ class GeneratorSpec:
     tsdf_head: bool = True
     truncation_voxels: float = 3.0
     negative_slope: float = 0.2
+    decoder_condition: bool = False
+    decoder_coordinates: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -73,6 +87,8 @@ class GeneratorSpec:
             tsdf_head=bool(gen.get("tsdf_head", True)),
             truncation_voxels=float(gen.get("truncation_voxels", 3.0)),
             negative_slope=float(gen.get("negative_slope", 0.2)),
+            decoder_condition=bool(gen.get("decoder_condition", False)),
+            decoder_coordinates=bool(gen.get("decoder_coordinates", False)),
         )
 
 
@@ -96,6 +112,29 @@ class EncoderLevel(nn.Module):
         return self.body(x)
 
 
+class FiLM(nn.Module):
+    """Per-channel scale and shift of a feature map from the condition vector."""
+
+    def __init__(self, condition_dim: int, channels: int):
+        super().__init__()
+        self.to_scale_shift = nn.Linear(condition_dim, 2 * channels)
+        nn.init.zeros_(self.to_scale_shift.weight)
+        nn.init.zeros_(self.to_scale_shift.bias)
+
+    def forward(self, h: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        scale, shift = self.to_scale_shift(condition.to(h.dtype)).chunk(2, dim=1)
+        view = (h.shape[0], h.shape[1]) + (1,) * (h.dim() - 2)
+        return h * (1.0 + scale.view(view)) + shift.view(view)
+
+
+def coordinate_channels(like: torch.Tensor) -> torch.Tensor:
+    """(B, 3, R, R, R) voxel-centre coordinates in [-1, 1] along x, y, z, shaped like `like`."""
+    r = like.shape[-1]
+    axis = (torch.arange(r, device=like.device, dtype=like.dtype) + 0.5) * (2.0 / r) - 1.0
+    grids = torch.meshgrid(axis, axis, axis, indexing="ij")
+    return torch.stack(grids).unsqueeze(0).expand(like.shape[0], -1, -1, -1, -1)
+
+
 class Generator(nn.Module):
     def __init__(self, spec: GeneratorSpec):
         super().__init__()
@@ -116,10 +155,14 @@ class Generator(nn.Module):
         out_channels = list(reversed(ch[:-1])) + [self.n_heads]
         in_channels = [ch[-1]] + out_channels[:-1]
         skips = list(reversed(ch))
+        extra = 3 if spec.decoder_coordinates else 0
         self.decoder = nn.ModuleList(
-            nn.ConvTranspose3d(c_in + c_skip, c_out, 4, stride=2, padding=1)
+            nn.ConvTranspose3d(c_in + c_skip + extra, c_out, 4, stride=2, padding=1)
             for c_in, c_skip, c_out in zip(in_channels, skips, out_channels)
         )
+        self.film = None
+        if spec.decoder_condition and spec.condition_dim:
+            self.film = nn.ModuleList(FiLM(spec.condition_dim, c) for c in in_channels)
 
     def encode(self, occupancy: torch.Tensor) -> list[torch.Tensor]:
         """Feature maps of every encoder level, finest first (the last is the bottom)."""
@@ -137,10 +180,16 @@ class Generator(nn.Module):
         r = self.spec.bottom_resolution
         return self.from_latent(latent).view(-1, self.spec.channels[-1], r, r, r)
 
-    def decode(self, h: torch.Tensor, skips: Sequence[torch.Tensor]) -> torch.Tensor:
+    def decode(self, h: torch.Tensor, skips: Sequence[torch.Tensor],
+               condition: torch.Tensor | None = None) -> torch.Tensor:
         """Raw head channels (B, heads, R, R, R) from the bottleneck output and the skips."""
         for i, (layer, skip) in enumerate(zip(self.decoder, reversed(skips))):
-            h = layer(torch.cat([h, skip], dim=1))
+            if self.film is not None:
+                h = self.film[i](h, condition)
+            parts = [h, skip]
+            if self.spec.decoder_coordinates:
+                parts.append(coordinate_channels(h))
+            h = layer(torch.cat(parts, dim=1))
             if i < len(self.decoder) - 1:
                 h = torch.relu(h)
         return h
@@ -154,7 +203,7 @@ class Generator(nn.Module):
         if occupancy.dim() == 4:
             occupancy = occupancy.unsqueeze(1)
         skips = self.encode(occupancy)
-        raw = self.decode(self.bottleneck(skips[-1], condition), skips)
+        raw = self.decode(self.bottleneck(skips[-1], condition), skips, condition)
         out = {"logits": raw[:, 0]}
         if self.spec.tsdf_head:
             # 10 % headroom so the clipped targets (exactly ±truncation) stay reachable.
