@@ -18,6 +18,11 @@ seed: 0
 # null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included);
 # or a path to a Lightning .ckpt.
 ckpt_path: null
+# The validation metric that picks the exported generator.pt (and Lightning's best.ckpt):
+# the max-deflection error by default; physnet, whose task is shape, picks by val/iou.
+monitor:
+  metric: val/deflection_error_vox
+  mode: min
 # An input / prediction / target image goes to MLflow every N epochs (0 = never).
 image_every_n_epochs: 5
 

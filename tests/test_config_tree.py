@@ -84,6 +84,8 @@ def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch
     ("optim.lr=0", "optim.lr"),
     ("optim.critic_lr=-1", "optim.critic_lr"),
     ("data.batch_size=0", "data.batch_size"),
+    ("monitor.mode=lowest", "monitor.mode"),
+    ("monitor.metric=train/iou", "monitor.metric"),
 ])
 def test_bad_values_fail_in_one_line_naming_the_culprit(override, culprit):
     cfg = compose("train", ["+experiment=bridge", override])

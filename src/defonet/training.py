@@ -37,6 +37,8 @@ from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
+
+MONITOR_MODES = ("min", "max")
 from defonet.models.losses import INTERPOLATION
 
 GENERATOR_FILE = "generator.pt"
@@ -112,6 +114,15 @@ def validate_config(cfg: DictConfig) -> None:
     CriticSpec.from_config(model_dict, condition_dim=0, in_channels=2)
     if not cfg.data.get("path"):
         raise ConfigError("data.path is not set (which dataset to train on?)")
+    metric, mode = monitor_of(cfg)
+    require(metric.startswith("val/"), f"monitor.metric={metric!r} must be a val/ metric")
+    require(mode in MONITOR_MODES, f"monitor.mode={mode!r} is not one of {list(MONITOR_MODES)}")
+
+
+def monitor_of(cfg: DictConfig) -> tuple[str, str]:
+    """(metric, mode) that picks the exported generator; the deflection error by default."""
+    monitor = cfg.get("monitor") or {}
+    return str(monitor.get("metric", MONITOR)), str(monitor.get("mode", "min"))
 
 
 def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
@@ -155,8 +166,10 @@ class GeneratorExport(Callback):
     only replaces the exported generator when it really beats the earlier best."""
 
     def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
-                 dataset_hash: str):
+                 dataset_hash: str, monitor: str = MONITOR, mode: str = "min"):
         self.model_dir = Path(model_dir)
+        self.monitor = monitor
+        self.sign = 1.0 if mode == "min" else -1.0  # compare sign * value: lower is better
         self.model_cfg = model_cfg
         self.datamodule = datamodule
         self.dataset_hash = dataset_hash
@@ -194,11 +207,12 @@ class GeneratorExport(Callback):
             self._write_metrics(trainer.current_epoch, _floats(trainer.callback_metrics))
 
     def on_validation_end(self, trainer, pl_module) -> None:
-        if trainer.sanity_checking or MONITOR not in trainer.callback_metrics:
+        if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
             return
         metrics = _floats(trainer.callback_metrics)
-        value = metrics[MONITOR]
-        if value is not None and value < self.best:
+        value = metrics[self.monitor]
+        if value is not None and math.isfinite(value) and (not math.isfinite(self.best)
+                                  or self.sign * value < self.sign * self.best):
             # train/* here still hold the previous epoch's aggregates: keep val/* only.
             val_only = {k: v for k, v in metrics.items() if k.startswith("val/")}
             self.best, self.best_epoch, self.best_metrics = value, trainer.current_epoch, val_only
@@ -212,12 +226,12 @@ class GeneratorExport(Callback):
             model_cfg=self.model_cfg, encoder=dm.encoder, grid=dm.grid,
             output_kind=pl_module.output_kind, condition_fields=dm.condition_fields,
             extra={"dataset_hash": self.dataset_hash, "epoch": self.best_epoch,
-                   MONITOR: self.best, "loss": dict(pl_module.loss_cfg)},
+                   self.monitor: self.best, "loss": dict(pl_module.loss_cfg)},
         )
 
     def _write_metrics(self, epoch: int, metrics: dict) -> None:
         report = {
-            "monitor": MONITOR,
+            "monitor": self.monitor,
             "best_value": self.best if math.isfinite(self.best) else None,
             "best_epoch": self.best_epoch,
             "epochs_run": epoch + 1,
@@ -318,9 +332,10 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
                    condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m)
 
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
-    export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash)
+    monitor, mode = monitor_of(cfg)
+    export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode)
     checkpoints = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="best",
-                                  monitor=MONITOR, mode="min", save_last=True,
+                                  monitor=monitor, mode=mode, save_last=True,
                                   auto_insert_metric_name=False, enable_version_counter=False)
     callbacks = [checkpoints, export, PredictionImages(cfg.image_every_n_epochs, datamodule),
                  *extra_callbacks]

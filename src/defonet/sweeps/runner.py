@@ -80,7 +80,11 @@ def load_callable(path: str) -> Callable:
 def compose_train(spec: SweepSpec, overrides: list[str]) -> DictConfig:
     experiment = [f"+experiment={spec.experiment}"] if spec.experiment else []
     conf_dir = Path(spec.train_conf_dir) if spec.train_conf_dir else None
-    return compose(spec.train_config, experiment + list(spec.train_overrides) + overrides,
+    # Training keeps the generator that is best on the metric the study optimises.
+    monitor = [f"++monitor.metric={spec.metric}",
+               f"++monitor.mode={'min' if spec.direction == 'minimize' else 'max'}"]
+    return compose(spec.train_config,
+                   experiment + list(spec.train_overrides) + monitor + overrides,
                    conf_dir=conf_dir)
 
 
