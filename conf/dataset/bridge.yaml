@@ -1,7 +1,8 @@
 # Scenario 1 (paper §IV-A): a 0.6 m simply supported plank bridge, plywood or aluminium.
-# Dimensions chosen so the paper's outcome holds under a Turtlebot 2 (6.3 kg) ± 5 kg payload
-# at mid-span: plywood 6 mm sags 0.84 cm unloaded / 1.49 cm loaded (FEM; the loaded case is
-# at the 1.5 cm clearance at mid-span, safe at 10 and 20 cm), aluminium 5 mm sags 0.13 / 0.23 cm.
+# Dimensions chosen so the paper's outcome holds under a Turtlebot 2 (6.3 kg) ± 5 kg payload,
+# with margin on both sides of the 1.5 cm clearance: plywood 5.5 mm sags 1.15 cm unloaded and
+# 2.07 cm loaded at 30 cm (FEM), aluminium 5 mm 0.13 / 0.23 cm. (6 mm plywood put the loaded
+# case at 1.59 cm, 0.09 voxel over the clearance: a coin toss for any learned model.)
 # Random training loads 20-300 N spread deflections over 0-4 voxels of the 1 cm grid.
 name: bridge
 scene: bridge
@@ -10,7 +11,7 @@ materials: [plywood, aluminium]
 body:
   length_m: 0.6
   width_m: 0.3
-  thickness_m: {plywood: 0.006, aluminium: 0.005}
+  thickness_m: {plywood: 0.0055, aluminium: 0.005}
 load:
   force_n: [20.0, 300.0]
   load_position_m: [0.05, 0.55]

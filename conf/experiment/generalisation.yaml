@@ -1,7 +1,8 @@
 # @package _global_
 # Paper scenario: generalisation. python src/train.py +experiment=generalisation
-# CPU budget (DESIGN §7): compact model, the fast optimiser schedule, ~12 epochs; the wall-clock
-# cap only bites on a slower machine (a capped run is not bit-reproducible; it says so in its log).
+# CPU budget (DESIGN §7): compact model, the fast optimiser schedule and a 5-minute wall-clock
+# cap per training, so `make repro` (six trainings) fits 40 minutes on 2 cores. The cap usually
+# ends the run before max_epochs, and a capped run is not bit-reproducible (its log says so).
 defaults:
   - override /optim: fast
 
@@ -11,4 +12,4 @@ data:
   path: data/datasets/generalisation
 trainer:
   max_epochs: 12
-  max_time: "00:00:06:00"
+  max_time: "00:00:05:00"

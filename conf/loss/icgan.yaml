@@ -6,8 +6,9 @@ alpha: 0.85
 beta: 0.95
 # L1 on the TSDF head (voxel units), added to L_AE when model.generator.tsdf_head is on.
 tsdf_weight: 1.0
-# Weight of the near-surface band (|TSDF| < truncation) in that L1, relative to the far field.
-tsdf_band_weight: 1.0
+# Weight of the near-surface band (|TSDF| < truncation) in that L1, relative to the far field:
+# the deflection is read there, and a 64³ grid is mostly far field.
+tsdf_band_weight: 10.0
 # WGAN-GP weight and how real/fake are mixed: one weight per sample or per voxel (authors).
 gp_lambda: 10.0
 gp_interpolation: sample

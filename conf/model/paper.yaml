@@ -9,6 +9,9 @@ generator:
   tsdf_head: false
   truncation_voxels: 3.0
   negative_slope: 0.2
+  # the paper's decoder sees the condition only through the latent, and no coordinates
+  decoder_condition: false
+  decoder_coordinates: false
 critic:
   channels: [64, 128, 256, 512]
   condition_layer: 1

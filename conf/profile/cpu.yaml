@@ -3,3 +3,8 @@
 defaults:
   - override /model: compact
   - override /trainer: cpu
+
+# Small batches: a 5-minute CPU training is short of optimiser steps, not of samples per step
+# (bridge, 6 min: batch 2 reached val error 0.30 voxel where batch 8 stopped at 0.43).
+data:
+  batch_size: 2
