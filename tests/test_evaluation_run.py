@@ -173,8 +173,7 @@ def test_evaluate_experiment_writes_metrics_plots_summary_and_logs_to_mlflow(
     tiny_checkpoint(model_dir / "generator.pt", bridge_dataset)
     tiny_checkpoint(tmp_path / "models" / "bridge_ae" / "generator.pt", bridge_dataset)
     # As training leaves them: the run id in a file, per-epoch curves only in MLflow.
-    (model_dir / "lightning").mkdir()
-    (model_dir / "lightning" / "mlflow_run_id").write_text(run_id + "\n")
+    (model_dir / report.TRAINING_RUN_ID_FILE).write_text(run_id + "\n")
     (model_dir / "train_metrics.json").write_text(json.dumps({"best": {}, "last": {}}))
     for epoch, value in enumerate([1.2, 0.9, 0.7]):
         client.log_metric(run_id, "val/deflection_error_vox", value, step=epoch)

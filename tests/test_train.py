@@ -176,6 +176,10 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     # the exported generator is the best epoch's and predicts on the dataset's grid
     loaded = load_generator(result.checkpoint_path, expect_model="compact")
     assert loaded.output_kind == "tsdf" and loaded.grid.resolution == R
+    # evaluation finds this run from what training left in the model dir (to log onto it)
+    from defonet.evaluation.report import _mlflow_run_id
+
+    assert _mlflow_run_id(loaded, result.checkpoint_path.parent) == result.run_id
     # resuming continues the same MLflow run
     resumed = train(tiny_cfg(dataset, tmp_path, "trainer.max_epochs=3", "ckpt_path=last",
                              "image_every_n_epochs=0"))
@@ -184,6 +188,20 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     run = client.get_run(result.run_id)
     assert run.data.params["trainer.max_epochs"] == "2"  # params are immutable in MLflow ...
     assert run.data.tags["resume.trainer.max_epochs"] == "3"  # ... the resume is recorded
+
+
+def test_monitor_picks_the_generator_by_the_configured_metric_and_direction(dataset, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    result = train(tiny_cfg(dataset, tmp_path, "monitor.metric=val/iou", "monitor.mode=max",
+                            "trainer.max_epochs=3", "image_every_n_epochs=0"))
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    ious = [m.value for m in client.get_metric_history(result.run_id, "val/iou")]
+    assert len(ious) == 3
+    assert result.monitor_value == pytest.approx(max(ious))
+    report = json.loads((result.checkpoint_path.parent / "train_metrics.json").read_text())
+    assert report["monitor"] == "val/iou" and report["best_value"] == pytest.approx(max(ious))
+    assert report["best_epoch"] == ious.index(max(ious))
 
 
 def test_same_seed_gives_identical_metrics_and_resume_continues(dataset, tmp_path):

@@ -446,13 +446,18 @@ def _select(cfg, key: str, default=None):
     return default if value is None else value
 
 
+#: Where training keeps its MLflow run id in the model dir (defonet.training.RUN_ID_FILE; not
+#: imported, so evaluation does not pull in Lightning). tests/test_train.py holds them together.
+TRAINING_RUN_ID_FILE = "mlflow_run_id"
+
+
 def _mlflow_run_id(loaded, model_dir: Path) -> str | None:
     """The training run: from the checkpoint's extra, training's run-id file or its metrics."""
     extra = getattr(loaded, "extra", None) or {}
     for key in ("mlflow_run_id", "run_id"):
         if isinstance(extra, dict) and extra.get(key):
             return str(extra[key])
-    id_file = model_dir / "lightning" / "mlflow_run_id"
+    id_file = model_dir / TRAINING_RUN_ID_FILE
     if id_file.is_file() and id_file.read_text().strip():
         return id_file.read_text().strip()
     path = model_dir / "train_metrics.json"
