@@ -67,7 +67,8 @@ def model_spec(name: str) -> dict:
     cfg = yaml.safe_load(path.read_text()) or {}
     gen = cfg.get("generator", cfg)
     spec = dict(fallback)
-    for key in ("channels", "latent_dim", "downsampling", "tsdf_head"):
+    for key in ("channels", "latent_dim", "downsampling", "tsdf_head", "decoder_condition",
+                "decoder_coordinates"):
         if key in gen:
             spec[key] = tuple(gen[key]) if key == "channels" else gen[key]
     return spec

@@ -1,0 +1,125 @@
+"""`defonet predict` on depth PNGs of unseen bridge scenes, verdicts against the FEM (issue 7).
+
+For each case (material × payload × load position) it renders a fresh, noise-free depth PNG of
+the dataset's plank with the dataset's camera placement, writes the camera YAML, runs the
+`defonet predict` CLI as a robot stack would (a subprocess, JSON out), solves the same scene with
+the FEM, and compares max deflection and verdict. The load positions default to ones the
+Table-I cases do not use (random training loads are continuous, so no scene is seen twice).
+
+    python benchmarks/check_predict_unseen.py --checkpoint models/bridge/generator.pt \
+        [--dataset-config conf/dataset/bridge.yaml] [--out reports/predict_check.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from defonet.data.simulate import camera_for_scene, view_from_config
+from defonet.geometry.depth import render_depth, save_depth_png
+from defonet.physics import fem
+from defonet.physics.loads import robot_weight_n
+from defonet.physics.scenes import BridgeScene
+from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def scene_for(dataset_cfg: dict, material: str, payload_kg: float, position_m: float) -> BridgeScene:
+    body = dataset_cfg["body"]
+    thickness = body["thickness_m"]
+    thickness_m = float(thickness[material] if isinstance(thickness, dict) else thickness)
+    return BridgeScene(float(body["length_m"]), float(body["width_m"]), thickness_m, material,
+                       robot_weight_n(payload_kg), position_m,
+                       load_patch_m=tuple(dataset_cfg["load"]["patch_m"]))
+
+
+def roi_for(scene: BridgeScene) -> list[float]:
+    """A world box around the plank: 2 cm beyond its ends and sides, 5 cm below its top."""
+    lower, upper = scene.bounds_m()
+    return [lower[0] - 0.02, lower[1] - 0.02, upper[2] - 0.05,
+            upper[0] + 0.02, upper[1] + 0.02, upper[2] + 0.01]
+
+
+def predict_cli(checkpoint: Path, scene: BridgeScene, view, payload_kg: float, folder: Path) -> dict:
+    camera = camera_for_scene(scene, view)
+    png = save_depth_png(folder / "depth.png", render_depth(scene.undeformed_mesh(), camera))
+    camera_yaml = folder / "camera.yaml"
+    camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
+    out_json = folder / "prediction.json"
+    argv = [str(Path(sys.executable).with_name("defonet")), "predict",
+            "--checkpoint", str(checkpoint), "--depth", str(png), "--camera", str(camera_yaml),
+            "--material", scene.material.name, "--payload-kg", str(payload_kg),
+            "--load-position-m", str(scene.load_position_m),
+            "--roi", *[str(v) for v in roi_for(scene)], "--json", str(out_json)]
+    done = subprocess.run(argv, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"defonet predict failed: {done.stderr.strip().splitlines()[-1]}")
+    return json.loads(out_json.read_text())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, default=ROOT / "models/bridge/generator.pt")
+    parser.add_argument("--dataset-config", type=Path, default=ROOT / "conf/dataset/bridge.yaml")
+    parser.add_argument("--positions-m", type=float, nargs="+", default=[0.15, 0.25, 0.3])
+    parser.add_argument("--payloads-kg", type=float, nargs="+", default=[0.0, 5.0])
+    parser.add_argument("--out", type=Path, default=ROOT / "reports/predict_check.md")
+    args = parser.parse_args()
+    if not args.checkpoint.is_file():
+        print(f"error: no checkpoint at {args.checkpoint} (run `make repro` first)", file=sys.stderr)
+        return 2
+    dataset_cfg = yaml.safe_load(args.dataset_config.read_text())
+    view = view_from_config(dataset_cfg)
+    clearance = TURTLEBOT2_CLEARANCE_M
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for material in dataset_cfg["materials"]:
+            for payload in args.payloads_kg:
+                for position in args.positions_m:
+                    scene = scene_for(dataset_cfg, material, payload, position)
+                    began = time.perf_counter()
+                    predicted = predict_cli(args.checkpoint, scene, view, payload, Path(tmp))
+                    cli_s = time.perf_counter() - began
+                    truth_m = fem.solve(scene).max_deflection_m
+                    rows.append({
+                        "material": material, "payload_kg": payload, "load_position_m": position,
+                        "fem_m": truth_m, "fem_safe": truth_m < clearance,
+                        "predicted_m": predicted["max_deflection_m"],
+                        "predicted_safe": predicted["verdict"]["safe"], "cli_s": cli_s,
+                    })
+                    print(f"{material} {payload:g} kg @ {position:g} m: FEM {truth_m * 100:.2f} cm, "
+                          f"predicted {predicted['max_deflection_m'] * 100:.2f} cm", flush=True)
+    right = sum(r["fem_safe"] == r["predicted_safe"] for r in rows)
+    lines = [
+        "# `defonet predict` on unseen bridge scenes vs the FEM",
+        "",
+        f"`python benchmarks/check_predict_unseen.py --checkpoint {args.checkpoint.relative_to(ROOT) if args.checkpoint.is_relative_to(ROOT) else args.checkpoint}`: "
+        "a fresh noise-free depth PNG per case, the CLI's JSON, the FEM of the same scene; "
+        f"clearance {clearance * 100:.1f} cm.",
+        "",
+        "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | verdict | CLI s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        word = {True: "safe", False: "UNSAFE"}
+        mark = "" if r["fem_safe"] == r["predicted_safe"] else " ✗"
+        lines.append(f"| {r['material']} | {r['payload_kg']:g} | {r['load_position_m']:g} | "
+                     f"{r['fem_m'] * 100:.2f} | {word[r['fem_safe']]} | {r['predicted_m'] * 100:.2f} | "
+                     f"{word[r['predicted_safe']]}{mark} | {r['cli_s']:.1f} |")
+    lines += ["", f"Verdicts matching the FEM: **{right}/{len(rows)}**.", ""]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    print(f"{right}/{len(rows)} verdicts match the FEM -> {args.out}")
+    return 0 if right == len(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
