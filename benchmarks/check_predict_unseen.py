@@ -1,13 +1,14 @@
 """`defonet predict` on depth PNGs of unseen bridge scenes, verdicts against the FEM (issue 7).
 
-For each case (material × payload × load position) it renders a fresh, noise-free depth PNG of
-the dataset's plank with the dataset's camera placement, writes the camera YAML, runs the
+For each case (material × payload × load position) it renders a fresh depth PNG of the
+dataset's plank with the dataset's camera placement and sensor noise model (a new noise seed
+per case; `--clean` renders without noise), writes the camera YAML, runs the
 `defonet predict` CLI as a robot stack would (a subprocess, JSON out), solves the same scene with
 the FEM, and compares max deflection and verdict. The load positions default to ones the
 Table-I cases do not use (random training loads are continuous, so no scene is seen twice).
 
     python benchmarks/check_predict_unseen.py --checkpoint models/bridge/generator.pt \
-        [--dataset-config conf/dataset/bridge.yaml] [--out reports/predict_check.md]
+        [--dataset-config conf/dataset/bridge.yaml] [--clean] [--out reports/predict_check.md]
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from defonet.data.simulate import camera_for_scene, view_from_config
-from defonet.geometry.depth import render_depth, save_depth_png
+from defonet.geometry.depth import KinectNoise, render_depth, save_depth_png
 from defonet.physics import fem
 from defonet.physics.loads import robot_weight_n
 from defonet.physics.scenes import BridgeScene
@@ -48,9 +49,11 @@ def roi_for(scene: BridgeScene) -> list[float]:
             upper[0] + 0.02, upper[1] + 0.02, upper[2] + 0.01]
 
 
-def predict_cli(checkpoint: Path, scene: BridgeScene, view, payload_kg: float, folder: Path) -> dict:
+def predict_cli(checkpoint: Path, scene: BridgeScene, view, payload_kg: float, folder: Path,
+                noise: KinectNoise | None) -> dict:
     camera = camera_for_scene(scene, view)
-    png = save_depth_png(folder / "depth.png", render_depth(scene.undeformed_mesh(), camera))
+    depth_m = render_depth(scene.undeformed_mesh(), camera)
+    png = save_depth_png(folder / "depth.png", noise.apply(depth_m) if noise else depth_m)
     camera_yaml = folder / "camera.yaml"
     camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
     out_json = folder / "prediction.json"
@@ -71,6 +74,9 @@ def main() -> int:
     parser.add_argument("--dataset-config", type=Path, default=ROOT / "conf/dataset/bridge.yaml")
     parser.add_argument("--positions-m", type=float, nargs="+", default=[0.15, 0.25, 0.3])
     parser.add_argument("--payloads-kg", type=float, nargs="+", default=[0.0, 5.0])
+    parser.add_argument("--clean", action="store_true", help="render depth without sensor noise")
+    parser.add_argument("--noise-seed", type=int, default=1000,
+                        help="first noise seed (one new seed per case)")
     parser.add_argument("--out", type=Path, default=ROOT / "reports/predict_check.md")
     args = parser.parse_args()
     if not args.checkpoint.is_file():
@@ -85,8 +91,10 @@ def main() -> int:
             for payload in args.payloads_kg:
                 for position in args.positions_m:
                     scene = scene_for(dataset_cfg, material, payload, position)
+                    noise = None if args.clean or view.noise is None else KinectNoise(
+                        seed=args.noise_seed + len(rows), **view.noise)
                     began = time.perf_counter()
-                    predicted = predict_cli(args.checkpoint, scene, view, payload, Path(tmp))
+                    predicted = predict_cli(args.checkpoint, scene, view, payload, Path(tmp), noise)
                     cli_s = time.perf_counter() - began
                     truth_m = fem.solve(scene).max_deflection_m
                     rows.append({
@@ -102,7 +110,8 @@ def main() -> int:
         "# `defonet predict` on unseen bridge scenes vs the FEM",
         "",
         f"`python benchmarks/check_predict_unseen.py --checkpoint {args.checkpoint.relative_to(ROOT) if args.checkpoint.is_relative_to(ROOT) else args.checkpoint}`: "
-        "a fresh noise-free depth PNG per case, the CLI's JSON, the FEM of the same scene; "
+        f"a fresh depth PNG per case ({'noise-free' if args.clean else 'the dataset sensor noise model, new seeds'}), "
+        "the CLI's JSON, the FEM of the same scene; "
         f"clearance {clearance * 100:.1f} cm.",
         "",
         "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | verdict | CLI s |",

@@ -1,7 +1,7 @@
 # The CPU default: strided encoder convs (2.6x faster than max-pool on CPU, DESIGN §4), small
 # channels and latent, TSDF head on so sub-voxel deflections are resolvable, and the condition
 # and the voxel coordinates fed to every decoder level (models.generator: in a 6-minute CPU
-# training they halved the bridge validation error, 0.43 -> 0.30 voxel at batch 2).
+# training they cut the bridge validation error from 0.43 to 0.30 voxel at batch 2).
 name: compact
 resolution: 64
 generator:
