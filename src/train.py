@@ -10,11 +10,11 @@ import sys
 
 def main(argv: list[str] | None = None) -> float:
     from defonet.config import compose
-    from defonet.training import train
+    from defonet.training import monitor_of, train
 
     cfg = compose("train", sys.argv[1:] if argv is None else argv)
     result = train(cfg)
-    print(f"{cfg.experiment_name}: val/deflection_error_vox={result.monitor_value:.4f} "
+    print(f"{cfg.experiment_name}: {monitor_of(cfg)[0]}={result.monitor_value:.4f} "
           f"checkpoint={result.checkpoint_path} mlflow_run={result.run_id or '-'}")
     return result.monitor_value
 

@@ -6,14 +6,26 @@
 # and the continuous encoder maps a constant column to a constant 0, so the network is
 # conditioned on the two varying columns (label_1, label_2) only. The val split is 10 % of the
 # train file (seeded at import); the test file is never seen in training.
-# The files hold binary occupancy only: the TSDF the compact model's head learns is derived from
-# it at import (signed distance transform), so its surface sits on voxel faces.
+# The files hold binary occupancy only, so the task is shape: the occupancy head alone (a TSDF
+# derived from binary voxels has its surface on voxel faces), the exported generator picked by
+# val/iou, the fast optimiser schedule and a 10-minute cap. With `+profile=cpu` (batch 2, decoder
+# conditioning) that is the measured CPU run, test IoU 0.920; the earlier one (TSDF head, paper
+# schedule, batch 8, picked by deflection error) reached 0.570. The changes were not separated.
+#   python src/train.py +experiment=physnet +profile=cpu
 defaults:
   - override /condition: continuous
+  - override /optim: fast
 
 experiment_name: physnet
 scenario: physnet
 data:
   path: data/physnet
+model:
+  generator:
+    tsdf_head: false
+monitor:
+  metric: val/iou
+  mode: max
 trainer:
   max_epochs: 30
+  max_time: "00:00:10:00"
