@@ -37,8 +37,6 @@ from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
-
-MONITOR_MODES = ("min", "max")
 from defonet.models.losses import INTERPOLATION
 
 GENERATOR_FILE = "generator.pt"
@@ -46,6 +44,7 @@ METRICS_FILE = "train_metrics.json"
 CONFIG_FILE = "train_config.yaml"
 LIGHTNING_DIR = "lightning"
 RUN_ID_FILE = "mlflow_run_id"
+MONITOR_MODES = ("min", "max")
 
 
 @dataclass
