@@ -204,6 +204,18 @@ def test_monitor_picks_the_generator_by_the_configured_metric_and_direction(data
     assert report["best_epoch"] == ious.index(max(ious))
 
 
+def test_last_checkpoint_is_the_latest_epoch_even_when_an_earlier_one_was_best(dataset, tmp_path):
+    """`ckpt_path=last` must resume from where training stopped, not from the best epoch."""
+    # the lowest IoU is (almost surely) the first epoch's: the best is not the last
+    result = train(tiny_cfg(dataset, tmp_path, "logger=none", "monitor.metric=val/iou",
+                            "monitor.mode=min", "trainer.max_epochs=3", "image_every_n_epochs=0"))
+    report = json.loads((result.checkpoint_path.parent / "train_metrics.json").read_text())
+    assert report["best_epoch"] < 2
+    last = torch.load(result.checkpoint_path.parent / "lightning" / "last.ckpt",
+                      map_location="cpu", weights_only=False)  # our own Lightning checkpoint
+    assert int(last["epoch"]) in (2, 3)  # the final epoch (or the counter after it)
+
+
 def test_same_seed_gives_identical_metrics_and_resume_continues(dataset, tmp_path):
     first = train(tiny_cfg(dataset, tmp_path / "a", "logger=none"))
     second = train(tiny_cfg(dataset, tmp_path / "b", "logger=none"))

@@ -333,10 +333,16 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)
     export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode)
-    checkpoints = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="best",
-                                  monitor=monitor, mode=mode, save_last=True,
-                                  auto_insert_metric_name=False, enable_version_counter=False)
-    callbacks = [checkpoints, export, PredictionImages(cfg.image_every_n_epochs, datamodule),
+    best = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="best",
+                           monitor=monitor, mode=mode, auto_insert_metric_name=False,
+                           enable_version_counter=False)
+    # A monitor-free checkpoint of its own for `ckpt_path=last`: Lightning 2.6's save_last only
+    # writes when the monitored checkpoint improved, so a resume would restart from the best
+    # epoch, not the latest.
+    latest = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="last", monitor=None,
+                             save_top_k=1, every_n_epochs=1, auto_insert_metric_name=False,
+                             enable_version_counter=False)
+    callbacks = [best, latest, export, PredictionImages(cfg.image_every_n_epochs, datamodule),
                  *extra_callbacks]
     trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
                         default_root_dir=str(model_dir), **_trainer_kwargs(cfg))
