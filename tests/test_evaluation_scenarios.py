@@ -134,3 +134,14 @@ def test_scenario_dispatch():
     assert set(scenarios.scenario_tables("foam", [])) == {"foam"}
     assert set(scenarios.scenario_tables("generalisation", [])) == {"generalisation"}
     assert scenarios.is_safe(0.0149) and not scenarios.is_safe(0.015)
+
+
+def test_paper_scenario_from_config_or_simulated_scene():
+    # a configured paper scenario wins; another name falls back to what the samples are
+    assert scenarios.paper_scenario("generalisation", {"bridge"}) == "generalisation"
+    assert scenarios.paper_scenario("my_planks", {"bridge"}) == "bridge"
+    assert scenarios.paper_scenario("my_foam", {"foam"}) == "foam"
+    # imported COMSOL data is no paper scenario: no bridge table of empty cells
+    assert scenarios.paper_scenario("physnet", {"physnet"}) is None
+    assert scenarios.paper_scenario("mixed", {"bridge", "foam"}) is None
+    assert scenarios.scenario_tables(None, []) == {}

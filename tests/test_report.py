@@ -132,3 +132,15 @@ def test_report_entry_script_writes_the_summary(eval_root, tmp_path):
 
 def test_json_safe_turns_nan_into_null():
     assert report.json_safe({"a": math.nan, "b": [1.0, math.inf]}) == {"a": None, "b": [1.0, None]}
+
+
+def test_imported_data_summary_has_iou_but_no_paper_table():
+    # the authors' COMSOL sweep: shapes only, no FEM deflection on our side
+    rows = [row("gan", math.nan, math.nan, scene="physnet"),
+            row("no_deformation", math.nan, math.nan, scene="physnet")]
+    data = experiment_metrics("physnet", "physnet", rows,
+                              {"gan": math.nan, "no_deformation": math.nan})
+    text = report.experiment_markdown(data)
+    assert "Table I" not in text and "No paper table: scenario `physnet`" in text
+    assert "No deflection to compare" in text
+    assert line_with(text, "| gan |").startswith("| gan | 0.900 |")

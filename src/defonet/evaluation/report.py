@@ -29,9 +29,6 @@ GRID_KEYS = ("iou", "chamfer_m", "deflection_error_m", "deflection_error_vox",
              "deflection_error_vs_target_m", "deflection_error_vs_target_vox", "location_error_m")
 DEFLECTION_KEYS = ("deflection_error_m", "deflection_error_vox", "deflection_error_vs_target_m",
                    "deflection_error_vs_target_vox", "location_error_m")
-SCENARIOS = ("bridge", "foam", "generalisation")
-
-
 @dataclass
 class GridMethod:
     """A method that predicts grids: `predict(inputs bool (B,R,R,R), raw (B,F)) -> (B,R,R,R)`."""
@@ -305,6 +302,8 @@ def margins_markdown(metrics_json: dict) -> list[str]:
     margins = metrics_json.get("gan_vs_baselines", {})
     if not margins:
         return ["No baseline results to compare."]
+    if all(_fmt(m.get("baseline_error_vox")) == "—" for m in margins.values()):
+        return ["No deflection to compare: the samples carry no FEM deflection (imported data)."]
     lines = ["| baseline | baseline err (vox) | GAN err (vox) | GAN better by (vox) | ratio |",
              "|---|---|---|---|---|"]
     for name in _method_order(margins):
@@ -409,6 +408,9 @@ def scenario_markdown(metrics_json: dict) -> list[str]:
     if "generalisation" in tables:
         lines += ["### Generalisation to unseen lengths (paper §IV-C)", ""] + \
             generalisation_markdown(tables["generalisation"], methods)
+    if not lines:
+        lines = [f"No paper table: scenario `{metrics_json.get('scenario')}` is none of the "
+                 f"paper's ({', '.join(scenarios.SCENARIOS)}).", ""]
     return lines
 
 
@@ -537,15 +539,14 @@ def evaluate_experiment(cfg) -> dict:
                               batch_size=int(_select(cfg, "evaluate.batch_size", 8)),
                               n_profiles=int(_select(cfg, "evaluate.profile_cases", 12)),
                               n_renders=int(_select(cfg, "evaluate.render_cases", 3)))
-    scenario = str(_select(cfg, "evaluate.scenario", _select(cfg, "scenario", experiment)))
-    if scenario not in SCENARIOS:
-        scenes = {row["scene"] for row in result.rows["no_deformation"]}
-        scenario = "foam" if scenes == {"foam"} else "bridge"
+    configured = str(_select(cfg, "evaluate.scenario", _select(cfg, "scenario", experiment)))
+    scenes = {row["scene"] for row in result.rows["no_deformation"]}
+    scenario = scenarios.paper_scenario(configured, scenes)
     all_rows = [row for rows in result.rows.values() for row in rows]
     result.rows = {name: rows for name, rows in result.rows.items() if rows}
     summaries = method_summaries(result)
     metrics_json = {
-        "experiment": experiment, "scenario": scenario, "split": split,
+        "experiment": experiment, "scenario": scenario or configured, "split": split,
         "n_samples": result.n_samples, "profile": _profile_name(cfg, gan),
         "readout_kind": methods[0].readout_kind, "binary_rule": metrics.BINARY_RULE,
         "chamfer_rule": metrics.CHAMFER_RULE, "grid": dataset.grid.to_dict(),

@@ -231,8 +231,26 @@ def _errors(rows: list[dict], methods: list[str]) -> dict:
     return {"error_vox": vox, "error_cm": cm}
 
 
-def scenario_tables(scenario: str, rows: list[dict], clearance_m: float = CLEARANCE_M) -> dict:
-    """The table(s) for one scenario: "bridge", "foam" or "generalisation"."""
+#: The paper's three experiments (§IV), each with its own table(s).
+SCENARIOS = ("bridge", "foam", "generalisation")
+
+
+def paper_scenario(configured: str, scenes: set[str]) -> str | None:
+    """The paper scenario whose tables a report adds: the configured one, else the one the
+    samples' simulated scene implies; None for data of another kind (imported COMSOL sweeps),
+    whose bodies and loads no paper table describes."""
+    if configured in SCENARIOS:
+        return configured
+    if scenes == {"foam"}:
+        return "foam"
+    if scenes == {"bridge"}:
+        return "bridge"
+    return None
+
+
+def scenario_tables(scenario: str | None, rows: list[dict],
+                    clearance_m: float = CLEARANCE_M) -> dict:
+    """The table(s) for one scenario: "bridge", "foam" or "generalisation" (none otherwise)."""
     if scenario == "bridge":
         return {"table_i": bridge_table(rows, clearance_m=clearance_m)}
     if scenario == "foam":
