@@ -190,7 +190,8 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     assert run.data.tags["resume.trainer.max_epochs"] == "3"  # ... the resume is recorded
 
 
-def test_monitor_picks_the_generator_by_the_configured_metric_and_direction(dataset, tmp_path):
+def test_monitor_picks_the_generator_by_the_configured_metric_and_direction(dataset, tmp_path,
+                                                                            capsys):
     from mlflow.tracking import MlflowClient
 
     result = train(tiny_cfg(dataset, tmp_path, "monitor.metric=val/iou", "monitor.mode=max",
@@ -202,6 +203,11 @@ def test_monitor_picks_the_generator_by_the_configured_metric_and_direction(data
     report = json.loads((result.checkpoint_path.parent / "train_metrics.json").read_text())
     assert report["monitor"] == "val/iou" and report["best_value"] == pytest.approx(max(ious))
     assert report["best_epoch"] == ious.index(max(ious))
+    # progress: one line per epoch on stderr with the monitored value and the best so far
+    lines = [line for line in capsys.readouterr().err.splitlines() if ": epoch " in line]
+    assert [line.split(": epoch ")[1].split(" ")[0] for line in lines] == ["1/3", "2/3", "3/3"]
+    best = max(ious)
+    assert f"val/iou {ious[-1]:.4g} (best {best:.4g} at epoch {ious.index(best) + 1})" in lines[-1]
 
 
 def test_last_checkpoint_is_the_latest_epoch_even_when_an_earlier_one_was_best(dataset, tmp_path):

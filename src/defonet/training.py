@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -243,6 +244,36 @@ class GeneratorExport(Callback):
                            json.dumps(report, indent=1, sort_keys=True) + "\n")
 
 
+class EpochProgress(Callback):
+    """One line per epoch on stderr (the CPU trainer has no progress bar: a 25-minute run must
+    still show where it is): epoch, time, the training loss and the monitored value."""
+
+    def __init__(self, name: str, export: GeneratorExport, stream=None):
+        self.name = name
+        self.export = export
+        self.stream = stream
+        self._started = 0.0
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self._started = time.perf_counter()
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        metrics = _floats(trainer.callback_metrics)
+        export = self.export
+        parts = [f"{self.name}: epoch {trainer.current_epoch + 1}/{trainer.max_epochs}",
+                 f"{time.perf_counter() - self._started:.0f} s"]
+        for key in ("train/loss_ae", "train/loss_d"):
+            if metrics.get(key) is not None:
+                parts.append(f"{key} {metrics[key]:.4g}")
+        value = metrics.get(export.monitor)
+        if value is not None:
+            parts.append(f"{export.monitor} {value:.4g} (best {export.best:.4g} "
+                         f"at epoch {export.best_epoch + 1})")
+        print(" · ".join(parts), file=self.stream or sys.stderr, flush=True)
+
+
 class PredictionImages(Callback):
     """Every N epochs, an image of input / prediction / target for the first val sample."""
 
@@ -342,7 +373,8 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     latest = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="last", monitor=None,
                              save_top_k=1, every_n_epochs=1, auto_insert_metric_name=False,
                              enable_version_counter=False)
-    callbacks = [best, latest, export, PredictionImages(cfg.image_every_n_epochs, datamodule),
+    callbacks = [best, latest, export, EpochProgress(str(cfg.experiment_name), export),
+                 PredictionImages(cfg.image_every_n_epochs, datamodule),
                  *extra_callbacks]
     trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
                         default_root_dir=str(model_dir), **_trainer_kwargs(cfg))
