@@ -112,3 +112,13 @@ def test_tsdf_band_weight_weighs_near_surface_voxels_up():
     near_only = tsdf_l1(torch.tensor([0.5, 0.5, 3.0, 3.0]), target, 4.0, 3.0)
     far_only = tsdf_l1(torch.tensor([-0.5, 0.5, 2.0, 3.0]), target, 4.0, 3.0)
     assert near_only.item() == pytest.approx(4 * far_only.item())
+
+
+def test_learning_rate_schedule_is_the_papers_then_an_optional_exponential_decay():
+    from defonet.models.icgan import generator_lr
+
+    paper = {"lr_initial": 5e-4, "lr_initial_epochs": 1, "lr": 1e-4}
+    assert [generator_lr(paper, e) for e in range(3)] == [5e-4, 1e-4, 1e-4]
+    decayed = {**paper, "lr_gamma": 0.5}
+    assert generator_lr(decayed, 0) == 5e-4  # the initial epochs are not decayed
+    assert [generator_lr(decayed, e) for e in (1, 2, 4)] == pytest.approx([1e-4, 5e-5, 1.25e-5])

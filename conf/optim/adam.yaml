@@ -1,6 +1,8 @@
 # Adam with the paper's schedule (5e-4 for the first epoch, then 1e-4) and the authors' beta1.
 lr_initial: 5.0e-4
 lr_initial_epochs: 1
+# per-epoch factor on `lr` after the initial epochs (1 = constant)
+lr_gamma: 1.0
 lr: 1.0e-4
 beta1: 0.5
 beta2: 0.999

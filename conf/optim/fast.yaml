@@ -4,6 +4,8 @@
 # The critic keeps a WGAN-GP rate: at 1e-3 it diverged (Wasserstein estimate ~190, GP ~68).
 lr_initial: 2.0e-3
 lr_initial_epochs: 1
+# per-epoch factor on `lr` after the initial epochs (1 = constant)
+lr_gamma: 1.0
 lr: 1.0e-3
 critic_lr: 1.0e-4
 beta1: 0.5

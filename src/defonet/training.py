@@ -60,7 +60,7 @@ class TrainResult:
 # Values the checks below convert with float()/int(): a word where a number belongs must name
 # its key, not raise a bare ValueError.
 _FLOAT_KEYS = ("loss.alpha", "loss.beta", "loss.gp_lambda", "loss.tsdf_weight",
-               "optim.lr", "optim.lr_initial", "optim.beta1", "optim.beta2")
+               "optim.lr", "optim.lr_initial", "optim.lr_gamma", "optim.beta1", "optim.beta2")
 _INT_KEYS = ("loss.critic_steps", "trainer.max_epochs", "data.batch_size", "seed",
              "optim.lr_initial_epochs")
 
@@ -103,6 +103,8 @@ def validate_config(cfg: DictConfig) -> None:
     for name in ("beta1", "beta2"):
         require(0.0 <= float(optim[name]) < 1.0, f"optim.{name}={optim[name]} must lie in [0, 1)")
     require(int(optim.lr_initial_epochs) >= 0, "optim.lr_initial_epochs must be >= 0")
+    gamma = float(optim.get("lr_gamma", 1.0))
+    require(0.0 < gamma <= 1.0, f"optim.lr_gamma={gamma} must lie in (0, 1]")
     if optim.get("critic_lr") is not None:
         require(float(optim.critic_lr) > 0, f"optim.critic_lr={optim.critic_lr} must be > 0")
     require(int(cfg.data.batch_size) >= 1, f"data.batch_size={cfg.data.batch_size} must be >= 1")

@@ -3,7 +3,7 @@
 Per training step: `critic_steps` critic updates (Wasserstein loss + gradient penalty), then one
 generator update on β L_AE + (1−β) L_gan. With β = 1 (the autoencoder baseline) the critic is
 never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
-epochs, then `lr`.
+epochs, then `lr`, times `lr_gamma` per epoch after that (1 = the paper's constant rate).
 
 Validation reads the maximum deflection (in voxels) off the predicted surface with
 `defonet.geometry.readout` — the TSDF zero crossing when the TSDF head is on (sub-voxel), the
@@ -39,6 +39,17 @@ def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     inter = (p & t).sum(1).float()
     union = (p | t).sum(1).float()
     return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+
+
+def generator_lr(optim_cfg: Mapping, epoch: int) -> float:
+    """The generator's learning rate in `epoch` (0-based): `lr_initial` for `lr_initial_epochs`
+    epochs, then `lr * lr_gamma ** (epochs since)`. Exponential decay needs no epoch count, so
+    it suits wall-clock-capped runs."""
+    warm_epochs = int(optim_cfg["lr_initial_epochs"])
+    if epoch < warm_epochs:
+        return float(optim_cfg["lr_initial"])
+    gamma = float(optim_cfg.get("lr_gamma", 1.0))
+    return float(optim_cfg["lr"]) * gamma ** (epoch - warm_epochs)
 
 
 class IcGAN(L.LightningModule):
@@ -127,9 +138,7 @@ class IcGAN(L.LightningModule):
         return [opt_g, opt_d]
 
     def current_lr(self) -> float:
-        if self.current_epoch < int(self.optim_cfg["lr_initial_epochs"]):
-            return float(self.optim_cfg["lr_initial"])
-        return float(self.optim_cfg["lr"])
+        return generator_lr(self.optim_cfg, self.current_epoch)
 
     def critic_lr(self, generator_lr: float) -> float:
         """The critic follows the generator's schedule unless `optim.critic_lr` fixes it: a
