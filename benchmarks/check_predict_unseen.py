@@ -50,7 +50,7 @@ def roi_for(scene: BridgeScene) -> list[float]:
 
 
 def predict_cli(checkpoint: Path, scene: BridgeScene, view, payload_kg: float, folder: Path,
-                noise: KinectNoise | None) -> dict:
+                noise: KinectNoise | None, precision: str = "fp32") -> dict:
     camera = camera_for_scene(scene, view)
     depth_m = render_depth(scene.undeformed_mesh(), camera)
     png = save_depth_png(folder / "depth.png", noise.apply(depth_m) if noise else depth_m)
@@ -61,7 +61,8 @@ def predict_cli(checkpoint: Path, scene: BridgeScene, view, payload_kg: float, f
             "--checkpoint", str(checkpoint), "--depth", str(png), "--camera", str(camera_yaml),
             "--material", scene.material.name, "--payload-kg", str(payload_kg),
             "--load-position-m", str(scene.load_position_m),
-            "--roi", *[str(v) for v in roi_for(scene)], "--json", str(out_json)]
+            "--roi", *[str(v) for v in roi_for(scene)], "--json", str(out_json),
+            "--precision", precision]
     done = subprocess.run(argv, capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"defonet predict failed: {done.stderr.strip().splitlines()[-1]}")
@@ -77,6 +78,7 @@ def main() -> int:
     parser.add_argument("--clean", action="store_true", help="render depth without sensor noise")
     parser.add_argument("--noise-seed", type=int, default=1000,
                         help="first noise seed (one new seed per case)")
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
     parser.add_argument("--out", type=Path, default=ROOT / "reports/predict_check.md")
     args = parser.parse_args()
     if not args.checkpoint.is_file():
@@ -94,7 +96,8 @@ def main() -> int:
                     noise = None if args.clean or view.noise is None else KinectNoise(
                         seed=args.noise_seed + len(rows), **view.noise)
                     began = time.perf_counter()
-                    predicted = predict_cli(args.checkpoint, scene, view, payload, Path(tmp), noise)
+                    predicted = predict_cli(args.checkpoint, scene, view, payload, Path(tmp), noise,
+                                            args.precision)
                     cli_s = time.perf_counter() - began
                     truth_m = fem.solve(scene).max_deflection_m
                     rows.append({
@@ -109,7 +112,7 @@ def main() -> int:
     lines = [
         "# `defonet predict` on unseen bridge scenes vs the FEM",
         "",
-        f"`python benchmarks/check_predict_unseen.py --checkpoint {args.checkpoint.relative_to(ROOT) if args.checkpoint.is_relative_to(ROOT) else args.checkpoint}`: "
+        f"`python benchmarks/check_predict_unseen.py --checkpoint {args.checkpoint.relative_to(ROOT) if args.checkpoint.is_relative_to(ROOT) else args.checkpoint} --precision {args.precision}`: "
         f"a fresh depth PNG per case ({'noise-free' if args.clean else 'the dataset sensor noise model, new seeds'}), "
         "the CLI's JSON, the FEM of the same scene; "
         f"clearance {clearance * 100:.1f} cm.",

@@ -47,6 +47,15 @@ def test_paper_model_is_the_faithful_size():
     assert cfg.model.generator.downsampling == "maxpool"
 
 
+def test_slim_model_is_compact_at_half_the_channels():
+    slim = compose("train", ["+profile=cpu", "model=slim"]).model
+    compact = compose("train", ["+profile=cpu"]).model
+    assert slim.name == "slim" and compact.name == "compact"
+    assert list(slim.generator.channels) == [c // 2 for c in compact.generator.channels]
+    others = {k: v for k, v in compact.generator.items() if k != "channels"}
+    assert {k: slim.generator[k] for k in others} == others
+
+
 def test_paper_defaults_for_losses_and_optimiser():
     cfg = compose("train", [])
     assert (cfg.loss.alpha, cfg.loss.beta, cfg.loss.gp_lambda) == (0.85, 0.95, 10.0)
@@ -83,6 +92,7 @@ def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch
     ("model.resolution=40", "divisible"),
     ("optim.lr=0", "optim.lr"),
     ("optim.critic_lr=-1", "optim.critic_lr"),
+    ("optim.lr_gamma=1.5", "optim.lr_gamma"),
     ("data.batch_size=0", "data.batch_size"),
     ("monitor.mode=lowest", "monitor.mode"),
     ("monitor.metric=train/iou", "monitor.metric"),
