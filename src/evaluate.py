@@ -22,13 +22,21 @@ def main(argv: list[str] | None = None) -> int:
     from defonet.evaluation import evaluate_experiment
 
     metrics = evaluate_experiment(compose("evaluate", overrides))
+    print(headline(metrics))
+    return 0
+
+
+def headline(metrics: dict) -> str:
+    """One line: IoU and max-deflection error of the model beside the no-deformation baseline
+    (imported data has no FEM deflection, so only the IoUs)."""
     gan = metrics["methods"]["gan"]
     still = metrics["methods"]["no_deformation"]
-    print(f"{metrics['experiment']}: {metrics['n_samples']} test samples, "
-          f"IoU {gan.get('iou_mean')}, max-deflection error {gan.get('deflection_error_vox_mean')} "
-          f"vox (no-deformation baseline {still.get('deflection_error_vox_mean')}); "
-          f"MLflow {metrics['mlflow']}")
-    return 0
+    parts = [f"IoU {gan.get('iou_mean'):.3f} (no deformation {still.get('iou_mean'):.3f})"]
+    if gan.get("deflection_error_vox_mean") is not None:
+        parts.append(f"max-deflection error {gan['deflection_error_vox_mean']:.2f} vox "
+                     f"(no deformation {still.get('deflection_error_vox_mean'):.2f})")
+    return (f"{metrics['experiment']}: {metrics['n_samples']} {metrics['split']} samples, "
+            f"{', '.join(parts)}; MLflow {metrics['mlflow']}")
 
 
 if __name__ == "__main__":

@@ -268,3 +268,22 @@ def test_entry_script_reports_a_missing_dataset_in_one_line(tmp_path):
                            f"data.path={missing}"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [f"evaluate: error: dataset not found: {missing}"]
+
+
+def test_entry_script_headline_names_iou_and_deflection_beside_the_baseline():
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "src" / "evaluate.py"
+    headline = runpy.run_path(str(script), run_name="evaluate_entry")["headline"]
+    simulated = {"experiment": "bridge", "n_samples": 30, "split": "test", "mlflow": "off",
+                 "methods": {"gan": {"iou_mean": 0.8712, "deflection_error_vox_mean": 0.364},
+                             "no_deformation": {"iou_mean": 0.75,
+                                                "deflection_error_vox_mean": 0.84}}}
+    assert headline(simulated) == ("bridge: 30 test samples, IoU 0.871 (no deformation 0.750), "
+                                   "max-deflection error 0.36 vox (no deformation 0.84); MLflow off")
+    imported = {**simulated, "experiment": "physnet", "methods": {
+        "gan": {"iou_mean": 0.959, "deflection_error_vox_mean": None},
+        "no_deformation": {"iou_mean": 0.762, "deflection_error_vox_mean": None}}}
+    assert "deflection" not in headline(imported)
+    assert "IoU 0.959 (no deformation 0.762)" in headline(imported)
