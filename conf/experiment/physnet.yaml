@@ -8,10 +8,12 @@
 # train file (seeded at import); the test file is never seen in training.
 # The files hold binary occupancy only, so the task is shape: the occupancy head alone (a TSDF
 # derived from binary voxels has its surface on voxel faces), the exported generator picked by
-# val/iou, the fast optimiser schedule and a 10-minute cap. With `+profile=cpu` (batch 2, decoder
-# conditioning) that is the measured CPU run, test IoU 0.920; the earlier one (TSDF head, paper
-# schedule, batch 8, picked by deflection error) reached 0.570. The changes were not separated.
+# val/iou, the fast optimiser schedule and a 25-minute cap. Measured on 2 CPU cores with
+# `+profile=cpu` (batch 2, decoder conditioning): test IoU 0.959 (no deformation 0.762), best
+# val IoU 0.957 at epoch 18 of 23; a 10-minute cap stopped at 0.920 (8 epochs, still rising);
+# the first run (TSDF head, paper schedule, batch 8, picked by deflection error) reached 0.570.
 #   python src/train.py +experiment=physnet +profile=cpu
+#   python src/evaluate.py +experiment=physnet +profile=cpu
 defaults:
   - override /condition: continuous
   - override /optim: fast
@@ -27,5 +29,5 @@ monitor:
   metric: val/iou
   mode: max
 trainer:
-  max_epochs: 30
-  max_time: "00:00:10:00"
+  max_epochs: 40
+  max_time: "00:00:25:00"
