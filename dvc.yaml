@@ -24,6 +24,26 @@ stages:
       outs:
         - data/datasets/${key}
 
+  # Data made elsewhere (params.yaml `imports`, empty by default): the authors' TFRecords or a
+  # COMSOL grid export, written in our dataset format where training looks for it.
+  import:
+    foreach: ${imports}
+    do:
+      cmd: >-
+        python src/import_dataset.py source=${item.source} path=${item.path}
+        out=data/datasets/${key} overwrite=true ${item.overrides}
+      deps:
+        - src/import_dataset.py
+        - src/defonet/data/importers
+        - src/defonet/data/dataset.py
+        - conf/import_dataset.yaml
+        - conf/source
+        - ${item.path}
+      params:
+        - imports.${key}
+      outs:
+        - data/datasets/${key}
+
   train:
     foreach: ${experiments}
     do:

@@ -22,6 +22,15 @@ datasets:
     n_samples: 200
     overrides: ""
 
+# What `import` brings in from elsewhere (none by default): name -> source (tfrecord | comsol),
+# path (file or folder, a DVC dependency) and extra overrides for src/import_dataset.py. The
+# dataset lands in data/datasets/<name>; to train and evaluate it, add <name> and <name>_ae to
+# `experiments` (with experiment: <name>, e.g. the authors' sweep as `physnet`) and <name> to
+# `evaluations`:
+#   imports:
+#     physnet: {source: tfrecord, path: /data/3d-physnet, overrides: ""}
+imports: {}
+
 # What `train` fits: the three paper experiments and, as a baseline, each one's autoencoder
 # alone (loss=autoencoder, i.e. beta = 1). `overrides` go to src/train.py.
 experiments:

@@ -1,6 +1,6 @@
 """Import data made elsewhere into a defonet dataset.
 
-    python src/import_dataset.py source=tfrecord path=data/raw/3d-physnet out=data/physnet
+    python src/import_dataset.py source=tfrecord path=data/raw/3d-physnet out=data/datasets/physnet
     python src/import_dataset.py source=comsol path=export.txt source.conditions=sweep.csv \
         source.undeformed_column=0 out=data/comsol
 """

@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from physnet_support import write_physnet_dir
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -29,13 +31,23 @@ TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}
 TINY_TRAIN = "model.resolution=16 data.batch_size=4 image_every_n_epochs=0"
 
 
-def _tiny_params() -> dict:
+def _tiny_params(physnet_path: Path) -> dict:
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["n_jobs"] = 1
     for name, entry in params["datasets"].items():
         entry["n_samples"] = TINY_SAMPLES[name]
         entry["overrides"] = TINY_DATASETS[name] + " dataset.camera.width_px=80 " \
                                                    "dataset.camera.height_px=60"
+    # Data made elsewhere, the way params.yaml documents it: import, train (+ its autoencoder),
+    # evaluate.
+    assert params["imports"] == {}, "the default pipeline imports nothing"
+    params["imports"] = {"physnet": {"source": "tfrecord", "path": str(physnet_path),
+                                     "overrides": "source.resolution=16"}}
+    params["experiments"]["physnet"] = {"experiment": "physnet", "loss": "icgan",
+                                        "max_epochs": 2, "overrides": ""}
+    params["experiments"]["physnet_ae"] = {"experiment": "physnet", "loss": "autoencoder",
+                                           "max_epochs": 2, "overrides": ""}
+    params["evaluations"]["physnet"] = {"overrides": ""}
     for entry in params["experiments"].values():
         entry["max_epochs"] = 2
         entry["overrides"] = TINY_TRAIN
@@ -55,7 +67,8 @@ def pipeline(tmp_path_factory) -> Path:
         shutil.copytree(REPO / name, root / name,
                         ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     shutil.copy(REPO / "dvc.yaml", root / "dvc.yaml")
-    (root / "params.yaml").write_text(yaml.safe_dump(_tiny_params(), sort_keys=False))
+    physnet = write_physnet_dir(root / "raw" / "physnet")
+    (root / "params.yaml").write_text(yaml.safe_dump(_tiny_params(physnet), sort_keys=False))
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}",
                MLFLOW_TRACKING_URI=f"sqlite:///{root / 'mlflow.db'}",
                MLFLOW_ARTIFACT_ROOT=str(root / "mlartifacts"), DEFONET_PROFILE="tiny")
@@ -73,6 +86,17 @@ def test_every_stage_produces_its_outputs(pipeline):
         assert (pipeline / "models" / f"{name}_ae" / "generator.pt").is_file()
         assert (pipeline / "reports/eval" / name / "plots/profiles.csv").is_file()
     assert "Table I" in (pipeline / "reports/summary.md").read_text()
+
+
+@pytest.mark.e2e
+def test_imported_data_goes_through_import_train_evaluate(pipeline):
+    dataset = json.loads((pipeline / "data/datasets/physnet/manifest.json").read_text())
+    splits = [sample["split"] for sample in dataset["samples"]]
+    assert splits.count("test") == 3 and len(splits) == 13  # the test file stays the test split
+    assert (pipeline / "models/physnet/generator.pt").is_file()
+    metrics = json.loads((pipeline / "reports/eval/physnet/metrics.json").read_text())
+    assert metrics["scenario"] == "physnet" and metrics["n_samples"] == 3
+    assert 0.0 < metrics["methods"]["no_deformation"]["iou_mean"] < 1.0
 
 
 @pytest.mark.e2e

@@ -1,6 +1,6 @@
 # @package _global_
 # The Defo-Net authors' own COMSOL sweep (3D-PhysNet, 280 train / 120 test), imported with
-#   python src/import_dataset.py source=tfrecord path=<folder with train/test.tfrecord> out=data/physnet
+#   python src/import_dataset.py source=tfrecord path=<folder with train/test.tfrecord> out=data/datasets/physnet
 # then: python src/train.py +experiment=physnet
 # The import keeps all four label columns as the raw condition; columns 0 and 3 are constant 1,
 # and the continuous encoder maps a constant column to a constant 0, so the network is
@@ -21,7 +21,7 @@ defaults:
 experiment_name: physnet
 scenario: physnet
 data:
-  path: data/physnet
+  path: data/datasets/physnet
 model:
   generator:
     tsdf_head: false
