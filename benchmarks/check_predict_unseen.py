@@ -117,16 +117,21 @@ def main() -> int:
         "the CLI's JSON, the FEM of the same scene; "
         f"clearance {clearance * 100:.1f} cm.",
         "",
-        "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | verdict | CLI s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | verdict | predicted − clearance (cm) | CLI s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         word = {True: "safe", False: "UNSAFE"}
         mark = "" if r["fem_safe"] == r["predicted_safe"] else " ✗"
         lines.append(f"| {r['material']} | {r['payload_kg']:g} | {r['load_position_m']:g} | "
-                     f"{r['fem_m'] * 100:.2f} | {word[r['fem_safe']]} | {r['predicted_m'] * 100:.2f} | "
-                     f"{word[r['predicted_safe']]}{mark} | {r['cli_s']:.1f} |")
-    lines += ["", f"Verdicts matching the FEM: **{right}/{len(rows)}**.", ""]
+                     f"{r['fem_m'] * 100:.2f} | {word[r['fem_safe']]} | {r['predicted_m'] * 100:.3f} | "
+                     f"{word[r['predicted_safe']]}{mark} | "
+                     f"{(r['predicted_m'] - clearance) * 100:+.3f} | {r['cli_s']:.1f} |")
+    closest = min(rows, key=lambda r: abs(r["predicted_m"] - clearance))
+    lines += ["", f"Verdicts matching the FEM: **{right}/{len(rows)}**. Closest call: "
+              f"{closest['material']} {closest['payload_kg']:g} kg at {closest['load_position_m']:g} m, "
+              f"predicted {closest['predicted_m'] * 100:.3f} cm against the "
+              f"{clearance * 100:.1f} cm clearance (FEM {closest['fem_m'] * 100:.2f} cm).", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
     print(f"{right}/{len(rows)} verdicts match the FEM -> {args.out}")
