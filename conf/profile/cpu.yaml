@@ -1,7 +1,7 @@
 # @package _global_
-# The default profile: the compact model on CPU (`make repro` on a 2-core machine).
+# The default profile: the slim model on CPU (`make repro` on a 2-core machine).
 defaults:
-  - override /model: compact
+  - override /model: slim
   - override /trainer: cpu
 
 # Small batches: a 5-minute CPU training is short of optimiser steps, not of samples per step
