@@ -1,7 +1,7 @@
 # The pipeline's dial board. DVC tracks these values and passes them to the Hydra entry scripts
 # (`dvc repro` reruns exactly the stages whose values changed).
 #
-# profile: cpu = compact model on CPU (the default; `make repro` on 2 cores);
+# profile: cpu = slim model on CPU (the default; `make repro` on 2 cores);
 #          gpu = the paper-size model on a GPU (conf/profile/gpu.yaml) — raise n_samples and
 #          max_epochs below too for the full-data run.
 profile: cpu

@@ -47,9 +47,9 @@ def test_paper_model_is_the_faithful_size():
     assert cfg.model.generator.downsampling == "maxpool"
 
 
-def test_slim_model_is_compact_at_half_the_channels():
-    slim = compose("train", ["+profile=cpu", "model=slim"]).model
-    compact = compose("train", ["+profile=cpu"]).model
+def test_slim_model_is_compact_at_half_the_channels_and_the_cpu_default():
+    slim = compose("train", ["+profile=cpu"]).model
+    compact = compose("train", ["+profile=cpu", "model=compact"]).model
     assert slim.name == "slim" and compact.name == "compact"
     assert list(slim.generator.channels) == [c // 2 for c in compact.generator.channels]
     others = {k: v for k, v in compact.generator.items() if k != "channels"}

@@ -1,7 +1,7 @@
-# The latency model: `compact` at half the channels (8/16/32/64), a quarter of the convolution
-# FLOPs. For robots that predict often on a small CPU: `model=slim`, and `--precision bf16` at
-# prediction time on CPUs with AMX/AVX-512 bf16 (reports/benchmark.md has its latency and
-# reports/predict_check_slim.md its verdicts on unseen bridge scenes).
+# The CPU default (conf/profile/cpu.yaml): `compact` at half the channels (8/16/32/64), a
+# quarter of the convolution FLOPs. In a 5-minute CPU training it gets 1.5x the epochs and
+# scores as well or better; it predicts a 64³ grid in 12 ms fp32, 8.8 ms with `--precision bf16`
+# on CPUs with AMX/AVX-512 bf16 (reports/benchmark.md, reports/predict_check.md).
 defaults:
   - compact
   - _self_
