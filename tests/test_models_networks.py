@@ -139,6 +139,37 @@ def test_decoder_coordinates_let_a_uniform_feature_map_vary_along_the_span():
     assert spread[True] > 1e-3
 
 
+def test_inference_reuses_the_coordinate_term_and_gives_the_training_output():
+    """At inference the coordinate channels' convolution is cached (it is constant); the
+    output must be the full convolution's, and follow the weights when they change."""
+    torch.manual_seed(0)
+    generator = _small(resolution=32, decoder_coordinates=True, decoder_condition=True)
+    for film in generator.film:
+        torch.nn.init.normal_(film.to_scale_shift.weight, std=0.5)
+    x = (torch.rand(3, 1, 32, 32, 32) > 0.7).float()
+    c = torch.rand(3, 2)
+    generator.train()
+    full = generator(x, c)["logits"]  # grad enabled, training: no cache
+    generator.eval()
+    with torch.no_grad():
+        fast = generator(x, c)["logits"]
+        again = generator(x, c)["logits"]
+    assert len(generator._coordinate_terms) == len(generator.decoder)
+    torch.testing.assert_close(fast, full.detach(), rtol=1e-5, atol=1e-5)
+    assert torch.equal(fast, again)
+    with torch.no_grad():  # a changed weight must not be served a stale coordinate term
+        generator.decoder[-1].weight[-3:].add_(0.5)
+        changed = generator(x, c)["logits"]
+    with torch.enable_grad():
+        reference = generator(x, c)["logits"].detach()
+    torch.testing.assert_close(changed, reference, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(changed, fast)
+    # bf16 autocast (Predictor precision="bf16") stays within bf16 rounding of the fp32 result
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        low = generator(x, c)["logits"].float()
+    assert float((low - reference).abs().max()) < 0.03 * float(reference.abs().max())
+
+
 def test_tsdf_head_is_bounded_by_the_truncation():
     generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
                                         truncation_voxels=2.0))
