@@ -1,6 +1,6 @@
 # The CPU default (conf/profile/cpu.yaml): `compact` at half the channels (8/16/32/64), a
 # quarter of the convolution FLOPs. In a 5-minute CPU training it gets 1.5x the epochs and
-# scores as well or better; it predicts a 64³ grid in 12 ms fp32, 8.8 ms with `--precision bf16`
+# scores as well or better; it predicts a 64³ grid in 12 ms fp32, 7.2 ms with `--precision bf16`
 # on CPUs with AMX/AVX-512 bf16 (reports/benchmark.md, reports/predict_check.md).
 defaults:
   - compact

@@ -3,7 +3,7 @@
 # compact model in the same 5-minute trainings (fresh-clone `make repro`, both measured) slim
 # got 18 epochs to compact's 12 and scored better or equal everywhere: bridge test error 0.32
 # vs 0.36 voxel, foam 1.21 vs 1.23, generalisation 1.2 m 0.06 vs 0.14; and it predicts in
-# 8.8 ms (bf16) against 16 ms. `model=compact` remains for longer trainings.
+# 7.2 ms (bf16) against 10.7 ms. `model=compact` remains for longer trainings.
 defaults:
   - override /model: slim
   - override /trainer: cpu
