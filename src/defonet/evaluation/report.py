@@ -29,6 +29,8 @@ GRID_KEYS = ("iou", "chamfer_m", "deflection_error_m", "deflection_error_vox",
              "deflection_error_vs_target_m", "deflection_error_vs_target_vox", "location_error_m")
 DEFLECTION_KEYS = ("deflection_error_m", "deflection_error_vox", "deflection_error_vs_target_m",
                    "deflection_error_vs_target_vox", "location_error_m")
+
+
 @dataclass
 class GridMethod:
     """A method that predicts grids: `predict(inputs bool (B,R,R,R), raw (B,F)) -> (B,R,R,R)`."""

@@ -205,7 +205,7 @@ class Generator(nn.Module):
         convolution is linear in its input channels and the coordinates are constant, so their
         term is computed once per weight version, dtype and device. Besides the work saved,
         the feature convolution then has a multiple-of-8 channel count, which oneDNN blocks
-        well (slim bf16 on this CPU: 7.8 ms -> ~5.5 ms). Results agree to float rounding."""
+        well (reports/benchmark.md: slim bf16 8.7 -> 7.2 ms). Results agree to float rounding."""
         n = features.shape[1]
         weight = layer.weight
         # autocast runs the convolution in its own dtype: cache the term in that dtype
@@ -217,7 +217,7 @@ class Generator(nn.Module):
         if term is None:
             for stale in [k for k in cache if k[0] == i]:
                 del cache[stale]
-            coordinates = coordinate_channels(features[:1, :1].float()).to(features.device)
+            coordinates = coordinate_channels(features[:1, :1].float())
             term = nn.functional.conv_transpose3d(
                 coordinates, weight[n:], layer.bias, stride=layer.stride, padding=layer.padding)
             cache[key] = term = term.to(dtype)
