@@ -1,10 +1,12 @@
 # Train the IcGAN (Defo-Net). Usage: python src/train.py +experiment=bridge|foam|generalisation
 # Any group option or value composes on top, e.g. `model=paper trainer=gpu loss.beta=1`.
+# The condition encoding defaults to `hat` (conf/condition/hat.yaml says why); the paper's is
+# `condition=binary`, the authors' code's `condition=continuous`.
 defaults:
   - data: default
   - model: compact
   - loss: icgan
-  - condition: continuous
+  - condition: hat
   - optim: adam
   - trainer: cpu
   - logger: mlflow

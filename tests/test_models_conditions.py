@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from defonet.data.conditions import ConditionEncoder, build_encoder
+from defonet.data.conditions import ConditionEncoder, build_encoder, untrained_levels
 from defonet.data.dataset import ConditionField
 from defonet.errors import UserError
 
@@ -58,7 +58,42 @@ def test_binary_uses_the_papers_bit_layout():
     assert abs(back[0, 2] - 0.2) <= 0.2 / 128 / 2 + 1e-9
 
 
-@pytest.mark.parametrize("kind", ["onehot", "binary", "continuous"])
+def test_hat_shares_each_value_between_its_two_nearest_nodes_and_decodes_exactly():
+    enc = build_encoder("hat", FIELDS, train_matrix(), bins=5)  # force nodes every 12.25 N
+    assert enc.dim == 2 + 5 + 5
+    out = enc.encode(np.array([[0, 61.8 + 0.25 * 12.25, 0.3]]))
+    np.testing.assert_allclose(out[0, 2:7], [0.75, 0.25, 0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(out[0, 7:], [0, 0, 0, 0, 1], atol=1e-6)  # the range's top node
+    raw = np.array([[1, 75.0, 0.17], [0, 110.8, 0.1], [1, 99.99, 0.2999]])
+    encoded = enc.encode(raw)
+    np.testing.assert_allclose(encoded[:, 2:7].sum(axis=1), 1.0, atol=1e-6)
+    assert ((encoded[:, 2:7] > 0).sum(axis=1) <= 2).all()  # local: at most two nodes
+    np.testing.assert_allclose(enc.decode(encoded), raw, atol=1e-5)  # no binning loss
+
+
+def test_nodes_no_training_value_reaches_are_named():
+    """A local encoding learns nothing at a gap in the training values (the generalisation
+    scenario's unseen lengths): the nodes there must be reported, the others not."""
+    fields = [ConditionField("length_m", unit="m")]
+    domain = np.array([[0.8], [0.9], [1.0]])  # the encoder's range includes the test length
+    train = np.array([[0.8], [1.0]])  # but training never sees 0.9
+    hat = build_encoder("hat", fields, domain, bins=3)
+    assert untrained_levels(hat, train) == ["length_m at 0.9 m"]
+    assert untrained_levels(hat, domain) == []
+    assert untrained_levels(build_encoder("hat", fields, domain, bins=2), train) == []
+    onehot = build_encoder("onehot", fields, domain, bins=4)  # bins centred 0.825 .. 0.975
+    assert untrained_levels(onehot, train) == ["length_m at 0.875 m", "length_m at 0.925 m"]
+    assert untrained_levels(build_encoder("continuous", fields, domain), train) == []
+
+
+def test_hat_needs_two_nodes():
+    from defonet.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="bins"):
+        build_encoder("hat", FIELDS, train_matrix(), bins=1)
+
+
+@pytest.mark.parametrize("kind", ["onehot", "binary", "continuous", "hat"])
 def test_serialised_encoder_encodes_identically(kind):
     enc = build_encoder(kind, FIELDS, train_matrix(), bins=5)
     clone = ConditionEncoder.from_dict(enc.to_dict())
@@ -67,7 +102,7 @@ def test_serialised_encoder_encodes_identically(kind):
     assert clone.dim == enc.dim
 
 
-@pytest.mark.parametrize("kind", ["onehot", "binary", "continuous"])
+@pytest.mark.parametrize("kind", ["onehot", "binary", "continuous", "hat"])
 @pytest.mark.parametrize("bad", [[0, 200.0, 0.2], [0, 80.0, -0.05], [2, 80.0, 0.2], [0.5, 80.0, 0.2]])
 def test_out_of_range_is_an_error_not_a_clip(kind, bad):
     enc = build_encoder(kind, FIELDS, train_matrix())

@@ -51,7 +51,7 @@ def write_fake_conf(root: Path, tracking_uri: str, **fake) -> Path:
     conf = root / "conf"
     (conf / "condition").mkdir(parents=True, exist_ok=True)
     (conf / "experiment").mkdir(exist_ok=True)
-    for kind in ("onehot", "binary", "continuous"):
+    for kind in ("onehot", "binary", "continuous", "hat"):
         (conf / "condition" / f"{kind}.yaml").write_text(yaml.safe_dump({"kind": kind}))
     (conf / "experiment" / "fake.yaml").write_text(
         "# @package _global_\nexperiment_name: fake\n")

@@ -4,6 +4,7 @@ resumes, is reproducible, and refuses mismatched or corrupt data in one line."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -272,3 +273,16 @@ def test_paper_style_occupancy_model_trains_and_exports_occupancy(dataset, tmp_p
     grids = np.zeros((1, R, R, R), bool)
     probability = loaded.predict(grids, np.array([[0, 80.0, 0.12]]))
     assert probability.min() >= 0 and probability.max() <= 1
+
+
+def test_a_local_condition_encoding_with_untrained_nodes_warns(dataset):
+    from defonet.data.datamodule import DefoDataModule
+
+    # 64 hat nodes over a few dozen training loads: some nodes get no training sample
+    module = DefoDataModule(dataset, resolution=16, condition_kind="hat", condition_bins=64)
+    with pytest.warns(UserWarning, match=r"no training sample reaches \d+ of its levels \(force_n at"):
+        module.setup("fit")
+    coarse = DefoDataModule(dataset, resolution=16, condition_kind="hat", condition_bins=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        coarse.setup("fit")

@@ -3,8 +3,12 @@
 # CPU budget (DESIGN §7): slim model (+profile=cpu), the fast optimiser schedule and a 5-minute wall-clock
 # cap per training, so `make repro` (six trainings) fits 40 minutes on 2 cores. The cap usually
 # ends the run before max_epochs, and a capped run is not bit-reproducible (its log says so).
+# The condition is `continuous` here, not the default `hat`: the test lengths (0.9, 1.2 m) are
+# gaps in the training lengths, and a local encoding's nodes at a gap get no training signal
+# (defonet.data.conditions.untrained_levels); a min-max scalar interpolates across them.
 defaults:
   - override /optim: fast
+  - override /condition: continuous
 
 experiment_name: generalisation
 scenario: generalisation

@@ -50,5 +50,5 @@ params:
     override: model.generator.latent_dim
   condition:
     type: categorical
-    choices: [onehot, binary, continuous]
+    choices: [onehot, binary, continuous, hat]
     override: condition

@@ -1,7 +1,7 @@
 """Condition encoders: raw physical condition values → the vector the networks see.
 
 A dataset stores raw values (`ConditionField`s: force in N, position in m, material index), so
-the encoding is a training choice, not a data choice. Three encodings (paper §III, DESIGN §2):
+the encoding is a training choice, not a data choice. Four encodings (paper §III, DESIGN §2):
 
 - `onehot`: every continuous field discretised into `bins` equal bins over its training range,
   one-hot per field; categorical fields one-hot over their categories.
@@ -9,6 +9,25 @@ the encoding is a training choice, not a data choice. Three encodings (paper §I
   count per field (paper: 2 force, 7 position, 2 material), so 2**bits levels per field.
 - `continuous`: min-max scaled physical values in [0, 1] (like the authors' code) plus a one-hot
   per categorical field.
+- `hat` (the default): a one-hot without the binning: `bins` hat functions (linear B-splines)
+  on evenly spaced nodes over the training range, so a value is shared linearly between its two
+  nearest nodes and decodes exactly. Each node gets its own weights in every layer that reads
+  the condition, a lookup table the network interpolates, so a response that is not monotone in
+  the value (a plank's sag peaks at mid-span) is easy to learn; a min-max scalar enters every
+  layer linearly. Unlike `onehot` it does not quantise (8 bins of the bridge's 20-300 N are 35 N
+  wide, about half a voxel of sag each).
+
+Bridge, 12-epoch CPU trainings (`+profile=cpu`, 2 seeds), test max-deflection error and
+verdicts on the 12 unseen depth PNGs of benchmarks/check_predict_unseen.py: `continuous`
+0.32 voxel (one seed), 11/12 (10/12 in the `make repro` run); `onehot` (8 bins) 0.18 / 0.21, 11/12 and
+9/12 (binned forces); `hat` with 8 nodes 0.19 / 0.23, 12/12 and 11/12; with 16 nodes 0.14 /
+0.16, 12/12 both. A hidden layer in the decoder's FiLM (continuous input, 32 units) did not
+help (0.36): the encoding, not the depth of the condition path, was what held the model back.
+
+The local encodings (`onehot`, `hat`) cannot interpolate across a gap in the training values:
+a bin or node that no training sample reaches keeps its initial weights. `untrained_levels`
+finds them (training warns), and the generalisation experiment, whose test lengths are such a
+gap, uses `continuous`.
 
 The encoder is fitted on the training split only and serialised into the checkpoint, so a
 prediction encodes exactly as training did. A value outside the fitted range is an error, never a
@@ -25,7 +44,7 @@ import numpy as np
 from defonet.data.dataset import ConditionField
 from defonet.errors import ConfigError, UserError
 
-KINDS = ("onehot", "binary", "continuous")
+KINDS = ("onehot", "binary", "continuous", "hat")
 
 #: The paper's bit layout for the `binary` encoding, by field name; others get DEFAULT_BITS.
 PAPER_BITS = {"force_n": 2, "load_position_m": 7, "material": 2}
@@ -43,7 +62,7 @@ class FieldCode:
     field: ConditionField
     low: float = 0.0
     high: float = 0.0
-    levels: int = 1  # bins (onehot), 2**bits (binary), categories (categorical); 1 = continuous
+    levels: int = 1  # bins (onehot), 2**bits (binary), nodes (hat), categories; 1 = continuous
     width: int = 1  # output dims
 
     def to_dict(self) -> dict:
@@ -95,6 +114,8 @@ class ConditionEncoder:
         unit = _unit_interval(code, values)
         if self.kind == "continuous":
             return unit[:, None]
+        if self.kind == "hat":
+            return _hat_weights(unit, code.levels)
         level = np.minimum(np.floor(unit * code.levels), code.levels - 1).astype(int)
         if self.kind == "onehot":
             return _one_hot(level, code.levels)
@@ -112,6 +133,9 @@ class ConditionEncoder:
                 out[:, j] = np.argmax(block, axis=1)
             elif self.kind == "continuous":
                 out[:, j] = code.low + block[:, 0] * (code.high - code.low)
+            elif self.kind == "hat":
+                nodes = np.linspace(0.0, 1.0, code.levels) if code.levels > 1 else np.zeros(1)
+                out[:, j] = code.low + (block @ nodes) * (code.high - code.low)
             else:
                 if self.kind == "onehot":
                     level = np.argmax(block, axis=1)
@@ -139,6 +163,30 @@ class ConditionEncoder:
         if kind not in KINDS:
             raise UserError(f"unknown condition encoding {kind!r}; known: {list(KINDS)}")
         return cls(kind, codes)
+
+
+def untrained_levels(encoder: ConditionEncoder, train_matrix: np.ndarray) -> list[str]:
+    """The `onehot` bins and `hat` nodes that no row of `train_matrix` gives any weight, as
+    "field at value unit" strings (bin centres for onehot). Their weights never get a gradient,
+    so a condition that falls on one is predicted from the initial weights."""
+    if encoder.kind not in ("onehot", "hat"):
+        return []
+    encoded = encoder.encode(np.asarray(train_matrix, dtype=np.float64))
+    untouched = []
+    start = 0
+    for code in encoder.codes:
+        block = encoded[:, start:start + code.width]
+        start += code.width
+        if code.field.kind == "categorical" or code.levels < 2:
+            continue
+        if encoder.kind == "hat":
+            positions = np.linspace(0.0, 1.0, code.levels)
+        else:
+            positions = (np.arange(code.levels) + 0.5) / code.levels
+        for level in np.flatnonzero(block.sum(axis=0) == 0):
+            value = code.low + positions[level] * (code.high - code.low)
+            untouched.append(f"{code.field.name} at {value:.4g} {code.field.unit}".rstrip())
+    return untouched
 
 
 def raw_row(fields: Sequence[ConditionField], condition: Mapping[str, float | str]) -> np.ndarray:
@@ -193,6 +241,11 @@ def _fit_field(kind, spec: ConditionField, column: np.ndarray, bins: int, bit_co
     if kind == "onehot":
         levels = bins if high > low else 1
         return FieldCode(spec, low, high, levels, levels)
+    if kind == "hat":
+        if bins < 2 and high > low:
+            raise ConfigError(f"condition.bins must be >= 2 for kind=hat (its nodes), got {bins}")
+        levels = bins if high > low else 1
+        return FieldCode(spec, low, high, levels, levels)
     width = int(bit_counts.get(spec.name, DEFAULT_BITS))
     if width < 1:
         raise ConfigError(f"condition.bits.{spec.name} must be >= 1, got {width}")
@@ -231,6 +284,20 @@ def _category_index(code: FieldCode, values: np.ndarray) -> np.ndarray:
 def _one_hot(index: np.ndarray, count: int) -> np.ndarray:
     out = np.zeros((index.shape[0], count))
     out[np.arange(index.shape[0]), index] = 1.0
+    return out
+
+
+def _hat_weights(unit: np.ndarray, nodes: int) -> np.ndarray:
+    """Weights of `nodes` hat functions on [0, 1] at `unit`: two neighbours share 1 linearly."""
+    if nodes == 1:
+        return np.ones((unit.shape[0], 1))
+    position = unit * (nodes - 1)
+    left = np.minimum(np.floor(position).astype(int), nodes - 2)
+    right_weight = position - left
+    out = np.zeros((unit.shape[0], nodes))
+    rows = np.arange(unit.shape[0])
+    out[rows, left] = 1.0 - right_weight
+    out[rows, left + 1] = right_weight
     return out
 
 

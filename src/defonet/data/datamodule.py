@@ -8,6 +8,7 @@ shard cache (bit-packed occupancy, float16 grids), so memory stays at the size o
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import torch
 from torch.utils.data import DataLoader
 from torch.utils.data import Dataset as TorchDataset
 
-from defonet.data.conditions import ConditionEncoder, build_encoder
+from defonet.data.conditions import ConditionEncoder, build_encoder, untrained_levels
 from defonet.data.dataset import Dataset, open_dataset
 from defonet.errors import DataError
 
@@ -133,6 +134,14 @@ class DefoDataModule(L.LightningDataModule):
             self.condition_kind, dataset.condition_fields, dataset.condition_matrix(),
             bins=self.condition_bins, bits=self.condition_bits,
         )
+        untrained = untrained_levels(self.encoder, dataset.condition_matrix(train))
+        if untrained:
+            shown = ", ".join(untrained[:3]) + (", ..." if len(untrained) > 3 else "")
+            warnings.warn(
+                f"condition.kind={self.condition_kind}: no training sample reaches "
+                f"{len(untrained)} of its levels ({shown}); predictions there come from "
+                f"untrained weights (use fewer condition.bins or condition=continuous)",
+                stacklevel=2)
         self.dataset = dataset
         with_tsdf = dataset.has_tsdf
         self.train_set = SplitView(dataset, train, self.encoder, with_tsdf)

@@ -1,0 +1,5 @@
+# A one-hot without the binning: `bins` hat functions (piecewise-linear interpolation between
+# evenly spaced nodes over the training range) per continuous field, one-hot per categorical.
+kind: hat
+bins: 16
+bits: {}
