@@ -29,7 +29,8 @@ a bin or node that no training sample reaches keeps its initial weights. `untrai
 finds them (training warns), and the generalisation experiment, whose test lengths are such a
 gap, uses `continuous`.
 
-The encoder is fitted on the training split only and serialised into the checkpoint, so a
+The encoder is fitted on the dataset's condition domain (the data module passes every split:
+conditions are inputs a user chooses, not labels) and serialised into the checkpoint, so a
 prediction encodes exactly as training did. A value outside the fitted range is an error, never a
 silent clip: the network has never seen it.
 """
@@ -211,7 +212,7 @@ def build_encoder(
     bins: int | None = None,
     bits: Mapping[str, int] | None = None,
 ) -> ConditionEncoder:
-    """Fit an encoder of `kind` on the training split's raw condition matrix (N, F)."""
+    """Fit an encoder of `kind` on a raw condition matrix (N, F): its ranges and levels."""
     if kind not in KINDS:
         raise ConfigError(f"condition.kind={kind!r} is not one of {list(KINDS)}")
     train_matrix = np.asarray(train_matrix, dtype=np.float64).reshape(-1, len(fields))

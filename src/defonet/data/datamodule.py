@@ -1,9 +1,11 @@
 """The LightningDataModule over one dataset folder.
 
 It opens the dataset (checksums verified, so a corrupt shard is refused before training),
-refuses a grid that does not match the model, fits the condition encoder on the *training*
-split only, and serves batches of tensors. Samples are unpacked on demand from the dataset's
-shard cache (bit-packed occupancy, float16 grids), so memory stays at the size of the shards.
+refuses a grid that does not match the model, fits the condition encoder on the dataset's
+condition domain (every split: conditions are inputs, not labels), warns when a local encoding
+has levels no training sample reaches, and serves batches of tensors. Samples are unpacked on
+demand from the dataset's shard cache (bit-packed occupancy, float16 grids), so memory stays
+at the size of the shards.
 """
 
 from __future__ import annotations
