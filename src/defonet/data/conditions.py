@@ -19,10 +19,11 @@ the encoding is a training choice, not a data choice. Four encodings (paper §II
 
 Bridge, 12-epoch CPU trainings (`+profile=cpu`, 2 seeds), test max-deflection error and
 verdicts on the 12 unseen depth PNGs of benchmarks/check_predict_unseen.py: `continuous`
-0.32 voxel (one seed), 11/12 (10/12 in the `make repro` run); `onehot` (8 bins) 0.18 / 0.21, 11/12 and
-9/12 (binned forces); `hat` with 8 nodes 0.19 / 0.23, 12/12 and 11/12; with 16 nodes 0.14 /
-0.16, 12/12 both. A hidden layer in the decoder's FiLM (continuous input, 32 units) did not
-help (0.36): the encoding, not the depth of the condition path, was what held the model back.
+0.32 voxel (one seed), 11/12 (10/12 in its `make repro` run); `onehot` (8 bins) 0.18 / 0.21,
+11/12 and 9/12 (binned forces); `hat` with 8 nodes 0.19 / 0.23, 12/12 and 11/12; with 16
+nodes 0.14 / 0.16, 12/12 both (its `make repro` run: 0.14, 12/12). A hidden layer in the
+decoder's FiLM (continuous input, 32 units) did not help (0.36): the encoding, not the depth
+of the condition path, was what held the model back.
 
 The local encodings (`onehot`, `hat`) cannot interpolate across a gap in the training values:
 a bin or node that no training sample reaches keeps its initial weights. `untrained_levels`
