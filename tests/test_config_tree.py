@@ -86,6 +86,8 @@ def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch
     ("loss.gp_lambda=-1", "loss.gp_lambda"),
     ("loss.gp_interpolation=pixel", "loss.gp_interpolation"),
     ("loss.critic_steps=0", "loss.critic_steps"),
+    ("loss.tsdf_change_weight=0", "loss.tsdf_change_weight"),
+    ("condition.bins=1", "condition.bins"),
     ("model.critic.condition_layer=7", "condition_layer"),
     ("condition.kind=gray", "condition.kind"),
     ("model.generator.downsampling=avgpool", "model.downsampling"),

@@ -114,6 +114,22 @@ def test_tsdf_band_weight_weighs_near_surface_voxels_up():
     assert near_only.item() == pytest.approx(4 * far_only.item())
 
 
+def test_tsdf_change_weight_weighs_the_voxels_the_deformation_moved():
+    undeformed = torch.tensor([-0.5, 0.5, 1.5, 3.0])
+    target = torch.tensor([-0.5, 0.5, 0.5, 3.0])  # only the third voxel moved (a dent)
+    copy_of_input = undeformed.clone()  # the prediction that ignores the load
+    plain = tsdf_l1(copy_of_input, target)
+    assert plain.item() == pytest.approx(1.0 / 4)
+    # weighted mean: (10·1) / (1 + 1 + 10 + 1); the unmoved voxels keep weight 1
+    weighted = tsdf_l1(copy_of_input, target, undeformed=undeformed, change_weight=10.0)
+    assert weighted.item() == pytest.approx(10.0 / 13)
+    # it composes with the band weight: every voxel here but the last is in the band
+    both = tsdf_l1(copy_of_input, target, 4.0, 3.0, undeformed, 10.0)
+    assert both.item() == pytest.approx(40.0 / (4 + 4 + 40 + 1))
+    # without the undeformed grid the weight has nothing to act on
+    assert tsdf_l1(copy_of_input, target, change_weight=10.0).item() == pytest.approx(0.25)
+
+
 def test_learning_rate_schedule_is_the_papers_then_an_optional_exponential_decay():
     from defonet.models.icgan import generator_lr
 

@@ -9,6 +9,10 @@ tsdf_weight: 1.0
 # Weight of the near-surface band (|TSDF| < truncation) in that L1, relative to the far field:
 # the deflection is read there, and a 64³ grid is mostly far field.
 tsdf_band_weight: 10.0
+# Extra weight (on top of the band's) for the voxels the deformation moved (target TSDF differs
+# from the undeformed one by > 0.05 voxel); 1 = off. For local dents that are a sliver of the
+# grid, like a wheel in foam (see README, foam).
+tsdf_change_weight: 1.0
 # WGAN-GP weight and how real/fake are mixed: one weight per sample or per voxel (authors).
 gp_lambda: 10.0
 gp_interpolation: sample

@@ -90,13 +90,18 @@ def validate_config(cfg: DictConfig) -> None:
     require(float(loss.tsdf_weight) >= 0, f"loss.tsdf_weight={loss.tsdf_weight} must be >= 0")
     band = float(loss.get("tsdf_band_weight", 1.0))
     require(band > 0, f"loss.tsdf_band_weight={band} must be > 0")
+    change = float(loss.get("tsdf_change_weight", 1.0))
+    require(change > 0, f"loss.tsdf_change_weight={change} must be > 0")
     require(int(loss.critic_steps) >= 1, f"loss.critic_steps={loss.critic_steps} must be >= 1")
     require(loss.gp_interpolation in INTERPOLATION,
             f"loss.gp_interpolation={loss.gp_interpolation!r} is not one of {list(INTERPOLATION)}")
     require(cfg.condition.kind in KINDS,
             f"condition.kind={cfg.condition.kind!r} is not one of {list(KINDS)}")
     if cfg.condition.get("bins") is not None:
-        require(int(cfg.condition.bins) >= 1, f"condition.bins={cfg.condition.bins} must be >= 1")
+        least = 2 if cfg.condition.kind == "hat" else 1  # hat functions need two nodes
+        require(int(cfg.condition.bins) >= least,
+                f"condition.bins={cfg.condition.bins} must be >= {least} for "
+                f"condition.kind={cfg.condition.kind}")
     optim = cfg.optim
     for name in ("lr", "lr_initial"):
         require(float(optim[name]) > 0, f"optim.{name}={optim[name]} must be > 0")

@@ -110,7 +110,9 @@ class IcGAN(L.LightningModule):
         terms = {"bce": bce, "loss_ae": bce}
         if self.tsdf_head:
             l1 = tsdf_l1(out["tsdf"], batch["target_tsdf"],
-                         float(self.loss_cfg.get("tsdf_band_weight", 1.0)), self.truncation)
+                         float(self.loss_cfg.get("tsdf_band_weight", 1.0)), self.truncation,
+                         batch.get("undeformed_tsdf"),
+                         float(self.loss_cfg.get("tsdf_change_weight", 1.0)))
             terms["tsdf_l1"] = l1
             terms["loss_ae"] = bce + float(self.loss_cfg.get("tsdf_weight", 1.0)) * l1
         return terms

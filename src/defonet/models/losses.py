@@ -26,16 +26,28 @@ def weighted_bce(logits: torch.Tensor, target: torch.Tensor, alpha: float) -> to
     return -(alpha * target * log_o + (1.0 - alpha) * (1.0 - target) * log_not_o).mean()
 
 
+#: A voxel whose target TSDF differs from the undeformed one by more than this (voxels) moved.
+CHANGED_VOXELS = 0.05
+
+
 def tsdf_l1(predicted: torch.Tensor, target: torch.Tensor, band_weight: float = 1.0,
-            truncation: float | None = None) -> torch.Tensor:
+            truncation: float | None = None, undeformed: torch.Tensor | None = None,
+            change_weight: float = 1.0) -> torch.Tensor:
     """Weighted mean |TSDF_pred − TSDF_target|. Voxels inside the truncation band (|t| < the
     truncation: the few near the surface, where the deflection is read) weigh `band_weight`
-    times the far field, the TSDF analogue of α in the weighted BCE."""
+    times the far field, the TSDF analogue of α in the weighted BCE. With `undeformed`, the
+    voxels the deformation moved weigh `change_weight` times more again: a wheel's dent in foam
+    moves ~1,500 of 262,144 voxels, and without that weight the foam models learnt no dent."""
     error = (predicted - target).abs()
-    if band_weight == 1.0 or truncation is None:
+    if (band_weight == 1.0 or truncation is None) and (change_weight == 1.0 or undeformed is None):
         return error.mean()
-    near = target.abs() < truncation * (1.0 - 1e-3)
-    weights = torch.where(near, torch.full_like(error, band_weight), torch.ones_like(error))
+    weights = torch.ones_like(error)
+    if band_weight != 1.0 and truncation is not None:
+        near = target.abs() < truncation * (1.0 - 1e-3)
+        weights = torch.where(near, torch.full_like(error, band_weight), weights)
+    if change_weight != 1.0 and undeformed is not None:
+        moved = (target - undeformed).abs() > CHANGED_VOXELS
+        weights = torch.where(moved, weights * change_weight, weights)
     return (weights * error).sum() / weights.sum()
 
 
