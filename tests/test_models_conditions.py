@@ -7,7 +7,7 @@ import pytest
 
 from defonet.data.conditions import ConditionEncoder, build_encoder, untrained_levels
 from defonet.data.dataset import ConditionField
-from defonet.errors import UserError
+from defonet.errors import ConfigError, UserError
 
 FIELDS = [
     ConditionField("material", "categorical", categories=("plywood", "aluminium")),
@@ -87,8 +87,6 @@ def test_nodes_no_training_value_reaches_are_named():
 
 
 def test_hat_needs_two_nodes():
-    from defonet.errors import ConfigError
-
     with pytest.raises(ConfigError, match="bins"):
         build_encoder("hat", FIELDS, train_matrix(), bins=1)
 

@@ -136,14 +136,14 @@ class ConditionEncoder:
             elif self.kind == "continuous":
                 out[:, j] = code.low + block[:, 0] * (code.high - code.low)
             elif self.kind == "hat":
-                nodes = np.linspace(0.0, 1.0, code.levels) if code.levels > 1 else np.zeros(1)
-                out[:, j] = code.low + (block @ nodes) * (code.high - code.low)
+                unit = block @ level_positions(self.kind, code.levels)
+                out[:, j] = code.low + unit * (code.high - code.low)
             else:
                 if self.kind == "onehot":
                     level = np.argmax(block, axis=1)
                 else:
                     level = (block > 0.5).astype(int) @ (1 << np.arange(code.width)[::-1])
-                centre = (level + 0.5) / code.levels
+                centre = level_positions(self.kind, code.levels)[level]
                 out[:, j] = code.low + centre * (code.high - code.low)
         return out
 
@@ -167,6 +167,14 @@ class ConditionEncoder:
         return cls(kind, codes)
 
 
+def level_positions(kind: str, levels: int) -> np.ndarray:
+    """Where each level of a discretised field sits on its unit range: the nodes of `hat`
+    (both ends included), the bin centres of `onehot` and `binary`."""
+    if kind == "hat":
+        return np.linspace(0.0, 1.0, levels) if levels > 1 else np.zeros(1)
+    return (np.arange(levels) + 0.5) / levels
+
+
 def untrained_levels(encoder: ConditionEncoder, train_matrix: np.ndarray) -> list[str]:
     """The `onehot` bins and `hat` nodes that no row of `train_matrix` gives any weight, as
     "field at value unit" strings (bin centres for onehot). Their weights never get a gradient,
@@ -181,10 +189,7 @@ def untrained_levels(encoder: ConditionEncoder, train_matrix: np.ndarray) -> lis
         start += code.width
         if code.field.kind == "categorical" or code.levels < 2:
             continue
-        if encoder.kind == "hat":
-            positions = np.linspace(0.0, 1.0, code.levels)
-        else:
-            positions = (np.arange(code.levels) + 0.5) / code.levels
+        positions = level_positions(encoder.kind, code.levels)
         for level in np.flatnonzero(block.sum(axis=0) == 0):
             value = code.low + positions[level] * (code.high - code.low)
             untouched.append(f"{code.field.name} at {value:.4g} {code.field.unit}".rstrip())
