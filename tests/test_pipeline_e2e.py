@@ -21,10 +21,13 @@ from physnet_support import write_physnet_dir
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-# 16³ versions of the three scenario grids: same origin, 4× the pitch, so the bodies still fit.
+# 16³ versions of the three scenario grids: same origin, 4× the pitch, so the bodies still fit
+# (foam: the same 14.4 cm cube around the contact, and a coarse FEM mesh).
 TINY_DATASETS = {
     "bridge": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
-    "foam": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.026",
+    "foam": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.009 "
+            "dataset.grid.origin_m=[-0.0675,-0.0675,-0.1233] dataset.fem.fine_step_m=0.008 "
+            "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=4",
     "generalisation": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.088",
 }
 TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}

@@ -125,12 +125,28 @@ def test_generalisation_plan_holds_out_lengths_and_loads_mid_span():
     assert payloads == {0.0, 5.0}
 
 
-def test_foam_plan_covers_both_wheels_under_each_payload():
+def test_foam_plan_is_load_paths_with_the_paper_cases_in_test():
     cfg = dataset_cfg("foam")
-    specs = sim.plan_samples(cfg, seed=0)
+    paths = sim.plan_paths(cfg, seed=0)
+    specs = [spec for path in paths for spec in path]
+    assert len(specs) == cfg["n_samples"]
     cases = {(s.scene.wheel, round(s.payload_kg, 6)) for s in specs if s.robot_case}
     assert cases == {(w, p) for w in ("castor", "side") for p in (0.0, 5.0)}
-    assert [f.name for f in sim.condition_fields(cfg)][-1] == "wheel"
+    assert all(s.split == "test" and s.scene.contact_x_m == 0.2 and s.scene.thickness_m == 0.08
+               for s in specs if s.robot_case)
+    for path in paths:
+        first = path[0].scene
+        # One board and wheel per path, forces rising, one split.
+        assert len({(s.scene.thickness_m, s.scene.contact_x_m, s.scene.wheel, s.split)
+                    for s in path}) == 1
+        assert [s.scene.force_n for s in path] == sorted(s.scene.force_n for s in path)
+        assert first.physics_model == "hyperelastic"
+    assert {s.split for s in specs} == {"train", "val", "test"}
+    # Some boards end inside the grid, and thicknesses vary.
+    assert any(path[0].scene.edge_distance_m < 0.07 for path in paths)
+    assert np.ptp([path[0].scene.thickness_m for path in paths]) > 0.03
+    assert [f.name for f in sim.condition_fields(cfg)] == [
+        "material", "force_n", "wheel", "thickness_m"]
     sim.check_fits_grid(specs, sim.grid_from_config(cfg))
 
 
@@ -181,22 +197,49 @@ def test_summary_reports_splits_and_deflection_range(tiny_dataset):
     assert f"{lo:.4f}" in text
 
 
-def test_foam_dataset_has_wheel_condition_and_sink_under_the_wheel(tmp_path):
-    cfg = dataset_cfg("foam", "dataset.n_samples=4", "dataset.grid.resolution=16",
-                      "dataset.grid.pitch_m=0.026", "dataset.grid.origin_m=[-0.008,-0.208,-0.2096]",
-                      "+dataset.fem.fine_step_m=0.01", "+dataset.fem.coarse_step_m=0.08",
-                      "dataset.cases.payload_kg=[5.0]", "dataset.camera.width_px=160",
-                      "dataset.camera.height_px=120")
+#: A foam dataset small enough for a test: 32³ voxels of 4.5 mm, a coarse FEM mesh.
+SMALL_FOAM = ("dataset.grid.resolution=32", "dataset.grid.pitch_m=0.0045",
+              "dataset.grid.origin_m=[-0.07425,-0.07425,-0.1251]", "dataset.fem.fine_step_m=0.008",
+              "dataset.fem.coarse_step_m=0.03", "dataset.camera.width_px=320",
+              "dataset.camera.height_px=240")
+
+
+def test_foam_dataset_records_the_contact_and_its_grid_holds_the_sink(tmp_path):
+    cfg = dataset_cfg("foam", "dataset.n_samples=7", "dataset.load.forces_per_path=3",
+                      "dataset.load.near_edge_fraction=1.0", *SMALL_FOAM)
     dataset = open_dataset(sim.simulate_dataset(cfg, tmp_path / "foam", seed=0, progress=False))
-    assert [f.name for f in dataset.condition_fields][-1] == "wheel"
-    wheels = dataset.condition_fields[-1].categories
+    names = [f.name for f in dataset.condition_fields]
+    assert names == ["material", "force_n", "wheel", "thickness_m"]
+    wheels = dataset.condition_fields[2].categories
+    from defonet.geometry.readout import max_deflection
+
     for i, entry in enumerate(dataset.samples_meta):
         meta = entry["meta"]
         assert meta["scene"] == "foam" and meta["wheel"] in wheels
-        assert dataset.condition_matrix([i])[0, -1] == wheels.index(meta["wheel"])
-        # The sink is largest under the wheel.
-        assert meta["max_deflection_x_m"] == pytest.approx(meta["load_position_m"], abs=0.02)
-        assert dataset.arrays(i)["input"].any()
+        assert dataset.condition_matrix([i])[0, 2] == wheels.index(meta["wheel"])
+        assert dataset.condition_matrix([i])[0, 3] == pytest.approx(meta["thickness_m"])
+        # The sink is deepest at the contact point, the grid's centre column.
+        assert abs(meta["max_deflection_x_m"]) < 0.005 and meta["max_deflection_y_m"] == 0.0
+        assert meta["contact_area_m2"] > 0 and meta["newton_iterations"] >= 1
+        assert meta["max_strain"] > 0 and 0 < meta["min_volume_ratio"] < 1
+        assert meta["floor_reaction_n"] == pytest.approx(meta["force_n"], rel=0.005)
+        arrays = dataset.arrays(i)
+        reading = max_deflection(arrays["undeformed_tsdf"], arrays["target_tsdf"], dataset.grid,
+                                 "tsdf")
+        assert reading.max_m == pytest.approx(meta["max_deflection_m"], abs=0.001)
+        assert arrays["input"].any()
+    # Near a board end, that end is inside the grid: the input is not a flat slab.
+    edges = [e["meta"]["edge_distance_m"] for e in dataset.samples_meta if not e["meta"]["robot_case"]]
+    assert edges and max(edges) < 0.07
+
+
+def test_a_load_the_foam_cannot_carry_is_one_line_and_writes_nothing(tmp_path):
+    cfg = dataset_cfg("foam", "dataset.n_samples=5", "dataset.load.payload_kg=[400.0,400.0]",
+                      *SMALL_FOAM)
+    with pytest.raises(DataError, match="cannot carry") as info:
+        sim.simulate_dataset(cfg, tmp_path / "foam", seed=0, progress=False)
+    assert "\n" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_joblib_backend_from_config_gives_the_same_dataset(tmp_path):

@@ -1,39 +1,60 @@
-# Scenario 2 (paper §IV-B): a soft foam board on a rigid floor under one wheel of a Turtlebot 2.
-# Soft PU foam (60 kPa) 8 cm thick: loaded (5 kg payload) the castor sinks 2.3 cm and the side
-# wheel 1.6 cm (> 1.5 cm clearance → obstacle); unloaded 1.3 / 0.9 cm (crossable).
-# Caveat: local strains under the wheel exceed the ~20 % linear-elastic range (FEM max |strain|
-# 0.66 / 1.18 under the castor unloaded / loaded, 0.28 / 0.50 under the side wheel); sinks are
-# linear-elastic estimates. Each sample's meta records max_strain; the summary counts them.
+# Scenario 2 (paper §IV-B): one wheel of a Turtlebot 2 pressed into a foam board on a rigid
+# floor, "the deformation around the point of contact of each wheel separately": the grid, the
+# depth view and the FEM block are centred on the wheel's contact point (docs/physics.md).
+# Physics: a rigid wheel (physics.wheels: 76 mm × 20 mm tyre, 50 mm castor ball) in
+# frictionless contact with hyperelastic foam (Ogden–Storåkers hyperfoam, finite strain),
+# Newton with load stepping: each load path gives `forces_per_path` samples.
+# The paper's cases, soft foam 8 cm thick, board centre (FEM): side wheel 1.25 / 1.94 cm
+# unloaded / with 5 kg (the loaded side wheel is past the 1.5 cm clearance → obstacle), castor
+# 0.73 / 1.07 cm.
 name: foam
 scene: foam
-n_samples: 100
+n_samples: 150
 materials: [pu_foam_soft, pu_foam_firm]
 wheels: [castor, side]
-body:
+physics:
+  # hyperelastic (finite-strain hyperfoam) | linear (small-strain Hooke, same contact)
+  model: hyperelastic
+board:
   length_m: 0.4
   width_m: 0.4
-  thickness_m: 0.08
+  thickness_m: [0.04, 0.10]
 load:
-  force_n: [5.0, 30.0]
-  load_position_m: [0.12, 0.28]
+  payload_kg: [0.0, 5.0]
+  forces_per_path: 6
+  # share of paths whose wheel stands near a board end (that edge then lies inside the grid)
+  near_edge_fraction: 0.3
+  edge_distance_m: [0.04, 0.065]
+# The paper's cases (both wheels × payload 0 / 5 kg, soft foam, board centre): test split.
 cases:
   split: test
   materials: [pu_foam_soft]
+  thickness_m: 0.08
   payload_kg: [0.0, 5.0]
-  load_position_m: [0.2]
 val_fraction: 0.15
 test_fraction: 0.15
+# FEM mesh: Hex1 bricks of 5 mm under the wheel (sink within ~1 % of a 4 mm mesh for the castor,
+# ~3 % for the tyre), growing ×1.4 to 2 cm; a 9 cm half-window around the contact.
+fem:
+  window_m: 0.09
+  fine_step_m: 0.005
+  coarse_step_m: 0.02
+  growth: 1.4
+  fine_depth_m: 0.025
+# 64³ voxels of 2.25 mm: a 14.4 cm cube around the contact, the contact column centred in x and
+# y, the board's top 8.25 voxels below the grid's top (not on a voxel plane). The loaded
+# castor's dent is ~5 voxels deep and ~20 across; the side wheel's ~9 deep.
 grid:
   resolution: 64
-  origin_m: [-0.008, -0.208, -0.2096]
-  pitch_m: 0.0065
+  origin_m: [-0.070875, -0.070875, -0.1254375]
+  pitch_m: 0.00225
 truncation_voxels: 3.0
-# (almost) top-down view of the board
+# The robot's Kinect looks down at where its wheel is about to stand, from behind and above.
 camera:
-  offset_m: [0.0, -0.35, 0.6]
+  offset_m: [-0.45, -0.05, 0.45]
   target_offset_m: [0.0, 0.0, 0.0]
-  width_px: 320
-  height_px: 240
+  width_px: 640
+  height_px: 480
 noise:
   enabled: true
   quantisation_m: 0.001

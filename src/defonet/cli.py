@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     load.add_argument("--payload-kg", type=_non_negative, help="robot payload (kg)")
     load.add_argument("--force-n", type=_non_negative, help="load (N), instead of a payload")
     cmd.add_argument("--load-position-m", type=_finite, help="load position along the span (m)")
+    cmd.add_argument("--board-thickness-m", type=_finite,
+                     help="foam board thickness (m), for foam models (the grid is centred on "
+                          "the wheel's contact point; the camera pose is in that frame)")
     cmd.add_argument("--json", type=Path, help="write the result summary as JSON")
     cmd.add_argument("--mesh", type=Path, help="write the predicted surface (.ply, .glb, ...)")
     cmd.set_defaults(handler=cmd_predict)
@@ -130,7 +133,7 @@ def cmd_predict(args) -> int:
     result = predictor.predict(
         args.depth, args.camera, material=args.material, force_n=args.force_n,
         payload_kg=args.payload_kg, load_position_m=args.load_position_m, roi=args.roi,
-        wheel=args.wheel,
+        wheel=args.wheel, thickness_m=args.board_thickness_m,
     )
     blobs = []
     if args.mesh is not None:

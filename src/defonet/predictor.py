@@ -472,12 +472,15 @@ def model_deformation(predictors: Mapping[str, Predictor], map_dir: str | Path,
             raise UserError(f"map: region {region.name!r} view needs depth and camera paths")
         position = view.get("load_position_m",
                             region.span_m / 2 if region.kind == "bridge" else None)
+        # Foam: the sink around each wheel's contact, predicted separately (paper §IV-B);
+        # the board's thickness comes from the map.
         wheels = ("castor", "side") if region.kind == "foam" else (None,)
+        extra = {"thickness_m": region.thickness_m} if region.kind == "foam" else {}
         sags = [
             predictor.predict(map_dir / view["depth"], map_dir / view["camera"],
                               material=region.material, payload_kg=payload_kg,
                               load_position_m=position, roi=view.get("roi"),
-                              wheel=wheel).max_deflection_m
+                              wheel=wheel, **extra).max_deflection_m
             for wheel in wheels
         ]
         cache[key] = math.nan if any(math.isnan(s) for s in sags) else max(sags)

@@ -13,6 +13,7 @@ only the `fem_seconds`/`sample_seconds` values in the manifest differ between ru
 from __future__ import annotations
 
 import logging
+import math
 import platform
 import time
 from dataclasses import dataclass, field
@@ -25,20 +26,19 @@ from defonet.data.dataset import ConditionField, Sample, write_dataset
 from defonet.errors import ConfigError, DataError
 from defonet.geometry.grid import GridSpec
 from defonet.physics.beam import max_deflection_m as beam_max_deflection_m
-from defonet.physics.fem import Solution, single_blas_thread, solve
+from defonet.physics.fem import Solution, single_blas_thread, solve, solve_wheel_path
 from defonet.physics.loads import (
     GRAVITY_M_S2,
     TURTLEBOT2_MASS_KG,
     robot_weight_n,
-    wheel_force_n,
 )
 from defonet.physics.materials import get_material
-from defonet.physics.scenes import BridgeScene, FoamScene
+from defonet.physics.scenes import BridgeScene, WheelOnFoamScene
 
 log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
-#: Strain beyond which linear elasticity stops describing foam well (DESIGN §4).
+#: Strain beyond which linear elasticity stops describing foam well (docs/physics.md).
 LINEAR_STRAIN_LIMIT = 0.2
 
 
@@ -48,7 +48,7 @@ class SampleSpec:
 
     name: str
     split: str
-    scene: BridgeScene | FoamScene
+    scene: BridgeScene | WheelOnFoamScene
     payload_kg: float | None
     noise_seed: int
     robot_case: bool = False
@@ -118,10 +118,15 @@ def condition_fields(cfg: dict) -> list[ConditionField]:
     fields = [
         ConditionField("material", "categorical", categories=tuple(_get(cfg, "materials"))),
         ConditionField("force_n", "continuous", "N"),
-        ConditionField("load_position_m", "continuous", "m"),
     ]
     if _get(cfg, "scene") == "foam":
-        fields.append(ConditionField("wheel", "categorical", categories=tuple(_get(cfg, "wheels"))))
+        # The grid is centred on the wheel's contact, so where on the board it stands is no
+        # condition (a near board edge is in the input); the board's thickness is, as a
+        # terrain map gives it and a top view cannot see it.
+        fields += [ConditionField("wheel", "categorical", categories=tuple(_get(cfg, "wheels"))),
+                   ConditionField("thickness_m", "continuous", "m")]
+    else:
+        fields.append(ConditionField("load_position_m", "continuous", "m"))
     return fields
 
 
@@ -129,24 +134,48 @@ def condition_fields(cfg: dict) -> list[ConditionField]:
 
 def plan_samples(cfg: dict, seed: int) -> list[SampleSpec]:
     """Draw every sample's scene, split and noise seed from `seed` (no simulation yet)."""
+    return [spec for path in plan_paths(cfg, seed) for spec in path]
+
+
+def plan_paths(cfg: dict, seed: int) -> list[list[SampleSpec]]:
+    """Every sample, grouped into the load paths one FEM run produces (bridges: one sample
+    per run; foam: a wheel pressed in through rising forces on one board)."""
     scene_kind = _get(cfg, "scene")
     if scene_kind not in ("bridge", "foam"):
         raise ConfigError(f"dataset.scene must be 'bridge' or 'foam', got {scene_kind!r}")
     for name in _get(cfg, "materials"):
         get_material(name)
-    n_samples = int(_get(cfg, "n_samples"))
+    n_samples = _int(cfg, "n_samples")
     if n_samples < 1:
         raise ConfigError(f"dataset.n_samples must be >= 1, got {n_samples}")
     rng = np.random.default_rng(seed)
-    cases = _fixed_cases(cfg, scene_kind)
+    if scene_kind == "foam":
+        from defonet.data.foam_paths import plan_foam_paths
+
+        paths = plan_foam_paths(cfg, n_samples, rng)
+        _check_categories(cfg, [spec for path in paths for spec in path])
+        return paths
+    return [[spec] for spec in _plan_bridges(cfg, n_samples, rng)]
+
+
+def _int(cfg: dict, key: str, where: str = "dataset") -> int:
+    value = _get(cfg, key, where)
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}.{key} must be an integer, got {value!r}") from None
+
+
+def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator) -> list[SampleSpec]:
+    cases = _fixed_cases(cfg)
     if len(cases) > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {len(cases)} fixed cases")
-    randoms = [_random_case(cfg, scene_kind, rng) for _ in range(n_samples - len(cases))]
+    randoms = [_random_case(cfg, rng) for _ in range(n_samples - len(cases))]
     splits = _assign_splits(cfg, randoms, rng)
     labelled = [(case, case["split"]) for case in cases] + list(zip(randoms, splits))
-    prefix = cfg.get("name", scene_kind)
-    specs = [_spec(cfg, scene_kind, f"{prefix}-{i:05d}", split, case,
-                   int(rng.integers(0, 2**31 - 1)))
+    prefix = cfg.get("name", "bridge")
+    specs = [_bridge_spec(cfg, f"{prefix}-{i:05d}", split, case,
+                          int(rng.integers(0, 2**31 - 1)))
              for i, (case, split) in enumerate(labelled)]
     _check_categories(cfg, specs)
     return specs
@@ -163,7 +192,7 @@ def _check_categories(cfg: dict, specs: list[SampleSpec]) -> None:
                               f"dataset.wheels {list(cfg['wheels'])}")
 
 
-def _fixed_cases(cfg: dict, scene_kind: str) -> list[dict]:
+def _fixed_cases(cfg: dict) -> list[dict]:
     """The paper's robot cases (e.g. Table I), always present, in their configured split."""
     block = cfg.get("cases") or {}
     if not block:
@@ -177,15 +206,13 @@ def _fixed_cases(cfg: dict, scene_kind: str) -> list[dict]:
         for length in lengths:
             for payload in block.get("payload_kg", [0.0]):
                 for position in block.get("load_position_m", ["midspan"]):
-                    for wheel in (block.get("wheels", cfg.get("wheels", ["side"]))
-                                  if scene_kind == "foam" else [None]):
-                        cases.append({"material": material, "length_m": length,
-                                      "payload_kg": float(payload), "position": position,
-                                      "wheel": wheel, "robot_case": True, "split": split})
+                    cases.append({"material": material, "length_m": length,
+                                  "payload_kg": float(payload), "position": position,
+                                  "wheel": None, "robot_case": True, "split": split})
     return cases
 
 
-def _random_case(cfg: dict, scene_kind: str, rng: np.random.Generator) -> dict:
+def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
     body = _get(cfg, "body")
     load = _get(cfg, "load")
     material = str(rng.choice(list(cfg["materials"])))
@@ -199,9 +226,8 @@ def _random_case(cfg: dict, scene_kind: str, rng: np.random.Generator) -> dict:
     else:
         lo, hi = _range(load, "load_position_m", "dataset.load")
         position = float(rng.uniform(lo, hi))
-    wheel = str(rng.choice(list(cfg["wheels"]))) if scene_kind == "foam" else None
     return {"material": material, "length_m": length, "force_n": force, "position": position,
-            "wheel": wheel, "robot_case": False}
+            "wheel": None, "robot_case": False}
 
 
 def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> list[str]:
@@ -229,32 +255,22 @@ def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> li
     return splits
 
 
-def _spec(cfg: dict, scene_kind: str, name: str, split: str, case: dict, noise_seed: int
-          ) -> SampleSpec:
+def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) -> SampleSpec:
     body = cfg["body"]
     load = cfg.get("load") or {}
     material = case["material"]
     payload = case.get("payload_kg")
-    # Optional mesh settings (BridgeScene: elements_along/across; FoamScene: fine/coarse step).
+    # Optional mesh settings (BridgeScene: elements_along/across/through).
     mesh = dict(cfg.get("fem") or {})
-    if scene_kind == "bridge":
-        length = float(case["length_m"] if case["length_m"] is not None else _first(body["length_m"]))
-        thickness = _thickness(body, material)
-        force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
-        position = length / 2 if case["position"] == "midspan" else float(case["position"])
-        scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
-                            load_patch_m=tuple(load.get("patch_m", (0.04, 0.23))), **mesh)
-    else:
-        wheel = case["wheel"]
-        length = float(_first(body["length_m"]))
-        force = wheel_force_n(wheel, payload) if case.get("force_n") is None else case["force_n"]
-        position = length / 2 if case["position"] == "midspan" else float(case["position"])
-        scene = FoamScene(length, float(body["width_m"]), _thickness(body, material), material,
-                          force, position, wheel=wheel, **mesh)
+    length = float(case["length_m"] if case["length_m"] is not None else _first(body["length_m"]))
+    thickness = _thickness(body, material)
+    force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
+    position = length / 2 if case["position"] == "midspan" else float(case["position"])
+    scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
+                        load_patch_m=tuple(load.get("patch_m", (0.04, 0.23))), **mesh)
     if payload is None:
         # Random samples: the payload a Turtlebot 2 would need for this force (robot-equivalent).
-        share = 1.0 if scene_kind == "bridge" else wheel_force_n(case["wheel"], 0.0) / robot_weight_n(0.0)
-        payload = force / share / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
+        payload = force / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
     return SampleSpec(name, split, scene, float(payload), noise_seed, bool(case["robot_case"]))
 
 
@@ -272,35 +288,58 @@ def _thickness(body: dict, material: str) -> float:
 
 
 def check_fits_grid(specs: list[SampleSpec], grid: GridSpec, margin_voxels: float = 1.0) -> None:
-    """Refuse a dataset whose undeformed bodies (plus room below for the sag) leave the grid."""
+    """Refuse a dataset whose bodies (plus room below for the sag) leave the grid. A foam
+    board is larger than its contact-centred grid: there the contact point, the TSDF band
+    above the top and room for the sink (3 cm, or the board's thickness) must fit."""
     room = np.array([0.0, 0.0, margin_voxels * grid.pitch_m])
     for spec in specs:
-        lower, upper = spec.scene.bounds_m()
-        if not grid.contains(lower - room, upper):
+        if spec.scene.kind == "foam":
+            depth = min(spec.scene.thickness_m, FOAM_SINK_ROOM_M)
+            lower, upper = np.array([0.0, 0.0, -depth]), np.array([0.0, 0.0, 0.0]) + room
+        else:
+            lower, upper = spec.scene.bounds_m()
+            lower = lower - room
+        if not grid.contains(lower, upper):
             raise ConfigError(
-                f"dataset.grid: the {spec.scene.kind} of sample {spec.name} spans "
+                f"dataset.grid: the {spec.scene.kind} of sample {spec.name} needs "
                 f"{np.round(lower, 4).tolist()}..{np.round(upper, 4).tolist()} m, outside the grid "
                 f"{np.round(grid.origin_m, 4).tolist()}..{np.round(grid.upper_m, 4).tolist()} m"
             )
 
 
-# --- one sample (worker) --------------------------------------------------------------------
+#: How deep below the top a foam grid must reach (the deepest sinks are ~2.5 cm).
+FOAM_SINK_ROOM_M = 0.03
+
+
+# --- one load path (worker) -----------------------------------------------------------------
+
+def simulate_path(specs: list[SampleSpec], grid: GridSpec, view: ViewConfig,
+                  truncation_voxels: float, record_timings: bool = True) -> list[Sample]:
+    """FEM-solve one load path (foam) or one scene (bridge) into training `Sample`s."""
+    # One BLAS thread in every process (main or joblib worker), so results do not depend on
+    # how many threads a BLAS call happened to split over: part of the byte-identity promise.
+    with single_blas_thread():
+        began = time.perf_counter()
+        if specs[0].scene.kind == "foam":
+            solutions = solve_wheel_path(specs[0].scene, [s.scene.force_n for s in specs])
+        else:
+            solutions = [solve(spec.scene) for spec in specs]
+        share = (time.perf_counter() - began) / len(specs)
+        return [_sample(spec, solution, grid, view, truncation_voxels, record_timings, share)
+                for spec, solution in zip(specs, solutions)]
+
 
 def simulate_sample(spec: SampleSpec, grid: GridSpec, view: ViewConfig, truncation_voxels: float,
                     record_timings: bool = True) -> Sample:
     """FEM-solve one scene and turn it into a training `Sample`."""
-    # One BLAS thread in every process (main or joblib worker), so results do not depend on
-    # how many threads a BLAS call happened to split over: part of the byte-identity promise.
-    with single_blas_thread():
-        return _simulate_sample(spec, grid, view, truncation_voxels, record_timings)
+    return simulate_path([spec], grid, view, truncation_voxels, record_timings)[0]
 
 
-def _simulate_sample(spec: SampleSpec, grid: GridSpec, view: ViewConfig, truncation_voxels: float,
-                     record_timings: bool) -> Sample:
+def _sample(spec: SampleSpec, solution: Solution, grid: GridSpec, view: ViewConfig,
+            truncation_voxels: float, record_timings: bool, solve_seconds: float) -> Sample:
     from defonet.geometry.voxelize import voxelize_mesh
 
     start = time.perf_counter()
-    solution = solve(spec.scene)
     _check_deformed_inside(spec, solution, grid)
     target = voxelize_mesh(solution.deformed_mesh, grid, truncation_voxels)
     lower, upper = spec.scene.bounds_m()
@@ -308,13 +347,15 @@ def _simulate_sample(spec: SampleSpec, grid: GridSpec, view: ViewConfig, truncat
     partial = synthetic_view_occupancy(spec.scene, grid, view, spec.noise_seed)
     meta = sample_meta(spec, solution, grid)
     meta["fem_seconds"] = round(solution.seconds, 4) if record_timings else None
-    meta["sample_seconds"] = round(time.perf_counter() - start, 4) if record_timings else None
+    meta["sample_seconds"] = (round(solve_seconds + time.perf_counter() - start, 4)
+                              if record_timings else None)
     scene = spec.scene
     condition: dict[str, float | str] = {"material": scene.material.name,
-                                         "force_n": float(scene.force_n),
-                                         "load_position_m": float(scene.load_position_m)}
+                                         "force_n": float(scene.force_n)}
     if scene.kind == "foam":
-        condition["wheel"] = scene.wheel
+        condition.update(wheel=scene.wheel, thickness_m=float(scene.thickness_m))
+    else:
+        condition["load_position_m"] = float(scene.load_position_m)
     return Sample(
         name=spec.name, split=spec.split, input_occupancy=partial,
         target_fraction=target.fraction, target_binary=target.binary,
@@ -333,12 +374,13 @@ def undeformed_grids(lower_m: tuple, upper_m: tuple, grid: GridSpec, truncation_
 
 
 def camera_for_scene(scene, view: ViewConfig):
+    """The synthetic camera, placed relative to what the scene is viewed at (a bridge's top
+    centre, a foam wheel's contact point)."""
     from defonet.geometry.camera import PinholeCamera
 
-    lower, upper = scene.bounds_m()
-    top_centre = np.array([(lower[0] + upper[0]) / 2, (lower[1] + upper[1]) / 2, upper[2]])
-    return PinholeCamera.kinect(top_centre + np.asarray(view.offset_m),
-                                top_centre + np.asarray(view.target_offset_m),
+    target = scene.view_target_m()
+    return PinholeCamera.kinect(target + np.asarray(view.offset_m),
+                                target + np.asarray(view.target_offset_m),
                                 width_px=view.width_px, height_px=view.height_px)
 
 
@@ -351,6 +393,11 @@ def synthetic_view_occupancy(scene, grid: GridSpec, view: ViewConfig, noise_seed
 
 
 def _check_deformed_inside(spec: SampleSpec, solution: Solution, grid: GridSpec) -> None:
+    if spec.scene.kind == "foam":
+        if -solution.max_deflection_m < grid.origin_m[2] + grid.pitch_m:
+            raise DataError(f"sample {spec.name}: the wheel sinks {solution.max_deflection_m:.4f} m,"
+                            " below the grid; enlarge dataset.grid or lower the payload")
+        return
     lower, upper = solution.deformed_mesh.bounds
     if not grid.contains(lower, upper):
         raise DataError(
@@ -369,8 +416,6 @@ def sample_meta(spec: SampleSpec, solution: Solution, grid: GridSpec) -> dict:
         "payload_kg": round(float(spec.payload_kg), 6),
         "robot_case": spec.robot_case,
         "load_position_m": float(scene.load_position_m),
-        "load_patch_m": list(scene.load_patch_m),
-        "width_m": float(scene.width_m),
         "thickness_m": float(scene.thickness_m),
         "youngs_modulus_pa": float(material.youngs_modulus_pa),
         "poisson_ratio": float(material.poisson_ratio),
@@ -388,10 +433,22 @@ def sample_meta(spec: SampleSpec, solution: Solution, grid: GridSpec) -> dict:
         beam_m, beam_x_m = beam_max_deflection_m(
             scene.length_m, scene.force_n, scene.load_position_m, material.youngs_modulus_pa,
             scene.second_moment_m4, patch_length_m=scene.load_patch_m[0])
-        meta.update(length_m=float(scene.length_m), second_moment_m4=float(scene.second_moment_m4),
+        meta.update(length_m=float(scene.length_m), width_m=float(scene.width_m),
+                    load_patch_m=list(scene.load_patch_m),
+                    second_moment_m4=float(scene.second_moment_m4),
                     beam_max_deflection_m=beam_m, beam_max_deflection_x_m=beam_x_m)
     else:
-        meta.update(length_m=float(scene.length_m), wheel=scene.wheel)
+        contact = solution.contact or {}
+        meta.update(
+            wheel=scene.wheel, physics_model=scene.physics_model,
+            board_length_m=float(scene.board_length_m), board_width_m=float(scene.board_width_m),
+            edge_distance_m=round(scene.edge_distance_m, 6),
+            contact_area_m2=round(float(contact.get("contact_area_m2", math.nan)), 9),
+            contact_length_m=round(float(contact.get("contact_length_m", math.nan)), 6),
+            contact_width_m=round(float(contact.get("contact_width_m", math.nan)), 6),
+            newton_iterations=int(contact.get("newton_iterations", 0)),
+            min_volume_ratio=round(float(contact.get("min_volume_ratio", math.nan)), 6),
+            floor_reaction_n=round(float(contact.get("floor_reaction_n", math.nan)), 6))
     meta.update(spec.extra_meta)
     return meta
 
@@ -413,12 +470,12 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
     if not truncation > 0:
         raise ConfigError(f"dataset.truncation_voxels must be positive, got {truncation!r}")
     record_timings = bool(cfg.get("record_timings", True))
-    specs = plan_samples(cfg, int(seed))
-    check_fits_grid(specs, grid)
+    paths = plan_paths(cfg, int(seed))
+    check_fits_grid([spec for path in paths for spec in path], grid)
     fields = condition_fields(cfg)
     summary = _SummaryCollector(grid)
     start = time.perf_counter()
-    samples = _run_parallel(specs, grid, view, truncation, record_timings, int(n_jobs), progress)
+    samples = _run_parallel(paths, grid, view, truncation, record_timings, int(n_jobs), progress)
     path = write_dataset(out_dir, summary.watch(samples), grid, fields,
                          provenance=_provenance(cfg, seed, record_timings),
                          samples_per_shard=int(cfg.get("samples_per_shard", 64)),
@@ -429,27 +486,28 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
     return path
 
 
-def _run_parallel(specs, grid, view, truncation, record_timings, n_jobs, progress):
-    """Samples in `specs` order; parallel over processes when n_jobs != 1."""
+def _run_parallel(paths, grid, view, truncation, record_timings, n_jobs, progress):
+    """Samples in plan order; load paths in parallel over processes when n_jobs != 1."""
     if n_jobs == 1:
-        results = (simulate_sample(s, grid, view, truncation, record_timings) for s in specs)
+        results = (simulate_path(p, grid, view, truncation, record_timings) for p in paths)
     else:
         from joblib import Parallel, delayed
 
         results = Parallel(n_jobs=n_jobs, return_as="generator")(
-            delayed(simulate_sample)(s, grid, view, truncation, record_timings) for s in specs)
+            delayed(simulate_path)(p, grid, view, truncation, record_timings) for p in paths)
     if not progress:
-        yield from results
+        for batch in results:
+            yield from batch
         return
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     columns = (TextColumn("simulating"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                TimeRemainingColumn())
     with Progress(*columns, transient=False) as bar:
-        task = bar.add_task("simulate", total=len(specs))
-        for sample in results:
-            bar.advance(task)
-            yield sample
+        task = bar.add_task("simulate", total=sum(len(p) for p in paths))
+        for batch in results:
+            bar.advance(task, len(batch))
+            yield from batch
 
 
 class _SummaryCollector:
@@ -486,8 +544,17 @@ def summarise(metas: list[dict], splits: list[str], grid: GridSpec, seconds: flo
     ]
     strains = np.array([m.get("max_strain", 0.0) for m in metas])
     beyond = int(np.sum(strains > LINEAR_STRAIN_LIMIT))
+    finite_strain = all(m.get("physics_model") == "hyperelastic" for m in metas)
     lines.append(f"max strain: {strains.max():.3f}; {beyond} of {len(metas)} samples beyond "
-                 f"{LINEAR_STRAIN_LIMIT:.0%} (linear elasticity is an approximation there)")
+                 f"{LINEAR_STRAIN_LIMIT:.0%} " + (
+                     "(finite-strain hyperfoam: the law holds there)" if finite_strain else
+                     "(linear elasticity is an approximation there)"))
+    if metas and "newton_iterations" in metas[0]:
+        iterations = [m["newton_iterations"] for m in metas]
+        area_cm2 = [1e4 * m["contact_area_m2"] for m in metas]
+        lines.append(f"wheel contact: area {min(area_cm2):.2f}..{max(area_cm2):.2f} cm², "
+                     f"Newton iterations per sample {np.mean(iterations):.1f} "
+                     f"(max {max(iterations)})")
     fem = [m["fem_seconds"] for m in metas if m.get("fem_seconds") is not None]
     per_sample = [m["sample_seconds"] for m in metas if m.get("sample_seconds") is not None]
     if fem:

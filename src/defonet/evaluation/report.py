@@ -79,6 +79,7 @@ def _sample_fields(entry: dict, pitch_m: float) -> dict:
         "load_position_m": meta.get("load_position_m", condition.get("load_position_m")),
         "length_m": meta.get("length_m"),
         "wheel": meta.get("wheel", condition.get("wheel")),
+        "robot_case": bool(meta.get("robot_case", False)),
         "pitch_m": pitch_m,
     }
 

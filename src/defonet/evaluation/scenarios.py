@@ -154,8 +154,13 @@ def _verdict_accuracy(verdicts: dict, methods: list[str]) -> dict:
 
 def foam_table(rows: list[dict], payloads_kg: Sequence[float] = (0.0, 5.0),
                payload_tolerance_kg: float = 0.05, clearance_m: float = CLEARANCE_M) -> dict:
-    """Sink per wheel x payload (predicted vs FEM), obstacle verdicts and the route choice."""
+    """Sink per wheel x payload (predicted vs FEM), obstacle verdicts and the route choice.
+
+    Only the paper's cases count (rows marked `robot_case`, where the rows say): random test
+    paths at a payload near 0 or 5 kg stand on other boards and thicknesses."""
     methods = methods_of(rows)
+    if any("robot_case" in row for row in rows):
+        rows = [row for row in rows if row.get("robot_case")]
     groups: dict[tuple[str, float], list[dict]] = {}
     for row in rows:
         payload = nearest(row.get("payload_kg"), payloads_kg, payload_tolerance_kg)

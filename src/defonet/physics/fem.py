@@ -1,9 +1,12 @@
-"""Linear-elastic FEM solve of a scene (scikit-fem meshes, our fast brick assembly).
+"""FEM solves of a scene (scikit-fem meshes, our fast brick assembly) → a `Solution`.
 
-Planks: triquadratic hexes (`ElementHex2`), one layer through the thickness — trilinear hexes
-shear-lock on thin plates (DESIGN §4) — solved directly with SuperLU; CG stalls on thin
-quadratic plates. Foam blocks: trilinear hexes on a mesh graded towards the wheel patch,
-solved with Jacobi-preconditioned CG, which beats direct solvers on bulky 3-D meshes.
+Planks: linear elasticity on triquadratic hexes (`ElementHex2`), one layer through the
+thickness — trilinear hexes shear-lock on thin plates (docs/physics.md) — solved directly with
+SuperLU; CG stalls on thin quadratic plates. Foam under a pressure patch (`FoamScene`, the
+landed linear model): trilinear hexes graded towards the patch, Jacobi-preconditioned CG.
+A rigid wheel on foam (`WheelOnFoamScene`, the foam dataset's scene): the finite-strain
+contact solver of `physics.contact`; `solve_wheel_path` returns one `Solution` per force of a
+load path.
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ import scipy.sparse.linalg as spla
 import trimesh
 
 from defonet.physics.assembly import assemble_stiffness, patch_pressure_load_z
-from defonet.physics.mesh import BrickMesh, brick_mesh, surface_trimesh
-from defonet.physics.scenes import BridgeScene, FoamScene
+from defonet.physics.mesh import BrickMesh, box_surface_faces, brick_mesh, surface_trimesh
+from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene
 
 
 class SolverError(RuntimeError):
@@ -43,16 +46,67 @@ class Solution:
     profile_m: np.ndarray
     n_unknowns: int
     seconds: float
-    #: largest |small-strain component| on the dof lattice: beyond ~0.2 linear elasticity is
-    #: no longer a faithful material model (DESIGN §4), so datasets record and report it
+    #: largest strain: |small-strain component| on the dof lattice for the linear solves,
+    #: largest |ln λ| of the principal stretches at the Gauss points for the wheel contact;
+    #: beyond ~0.2 linear elasticity is no longer a faithful material model for foam
     max_strain: float = 0.0
+    #: wheel contact only: the converged contact (an output of the solve)
+    contact: dict | None = None
 
 
-def solve(scene: BridgeScene | FoamScene) -> Solution:
+def solve(scene: BridgeScene | FoamScene | WheelOnFoamScene) -> Solution:
+    if isinstance(scene, WheelOnFoamScene):
+        return solve_wheel_path(scene, [scene.force_n])[0]
     # One BLAS thread: these small solves gain nothing from threads, and on a shared 2-core
     # machine threaded dot products in CG ran 15× slower; it also fixes the summation order.
     with single_blas_thread():
         return _solve(scene)
+
+
+#: Deepest sink the wheel model holds for, as fractions of the wheel's radius (the vertical
+#: contact gap stops describing a wheel the foam wraps round) and of the foam's thickness
+#: (the foam would be crushed onto the floor).
+MAX_SINK_OF_RADIUS = 0.8
+MAX_SINK_OF_THICKNESS = 0.7
+
+
+def solve_wheel_path(scene: WheelOnFoamScene, forces_n, progress=None) -> list[Solution]:
+    """One load path: the wheel of `scene` pressed in to each force of `forces_n` (ascending,
+    `scene.force_n` ignored); every converged step is returned as a `Solution`."""
+    from defonet.physics.contact import ContactMesh, build_model
+    from defonet.physics.hyperelastic import material_law
+    from defonet.physics.wheels import get_wheel
+
+    wheel = get_wheel(scene.wheel)
+    mesh = ContactMesh(scene.fine_step_m, scene.coarse_step_m, scene.growth, scene.fine_depth_m)
+    with single_blas_thread():
+        model = build_model(scene.block(), wheel, material_law(scene.material,
+                                                               scene.physics_model), mesh)
+        max_sink = min(MAX_SINK_OF_RADIUS * wheel.max_sink_m,
+                       MAX_SINK_OF_THICKNESS * scene.thickness_m)
+        steps = model.path(forces_n, first_sink_m=scene.fine_step_m / 4, max_sink_m=max_sink,
+                           progress=progress)
+        return [_wheel_solution(model, step) for step in steps]
+
+
+def _wheel_solution(model, step) -> Solution:
+    """Mirror the half model (y ≥ 0) to the whole block and summarise it."""
+    bricks = model.bricks
+    x, y_half, z = bricks.lattice_axes_m
+    ny = len(y_half)
+    mirror = np.abs(np.arange(2 * ny - 1) - (ny - 1))  # full y index -> half y index
+    y = np.concatenate([-y_half[:0:-1], y_half])
+    displacement = np.stack([step.displacement_m[c][bricks.lattice_dofs][:, mirror] for c in range(3)])
+    displacement[1][:, :ny - 1] *= -1  # uy is odd in y
+    contact = {"force_n": step.force_n, "sink_m": step.sink_m,
+               "contact_area_m2": step.contact_area_m2,
+               "contact_length_m": step.contact_length_m,
+               "contact_width_m": step.contact_width_m,
+               "newton_iterations": step.newton_iterations,
+               "min_volume_ratio": step.min_volume_ratio,
+               "floor_reaction_n": step.floor_reaction_n, "model": model.law.name}
+    return summarise_lattice((x, y, z), displacement, 0.0, step.seconds, 3 * bricks.n_dofs,
+                             step.max_log_strain, contact)
 
 
 def single_blas_thread():
@@ -137,23 +191,32 @@ def _solve_constrained(stiffness: sp.csr_matrix, force: np.ndarray, fixed: np.nd
 
 
 def _summarise(scene, bricks: BrickMesh, displacement: np.ndarray, seconds: float) -> Solution:
-    points = bricks.dof_points_m
-    faces = bricks.surface_faces()
-    deformed = surface_trimesh(points + displacement, faces)
-    undeformed = surface_trimesh(points, faces)
-    top = bricks.lattice_dofs[:, :, -1]  # (nx, ny) dofs of the top face
-    sag = -displacement[2][top]
+    on_lattice = np.stack([displacement[c][bricks.lattice_dofs] for c in range(3)])
+    return summarise_lattice(bricks.lattice_axes_m, on_lattice, scene.load_offset_y_m, seconds,
+                             3 * bricks.n_dofs, lattice_max_strain(bricks, displacement))
+
+
+def summarise_lattice(axes_m, displacement_m: np.ndarray, profile_y_m: float, seconds: float,
+                      n_unknowns: int, max_strain: float, contact: dict | None = None) -> Solution:
+    """A `Solution` from the displacement (3, nx, ny, nz) on a box's tensor lattice of points
+    (the deformed surface, the top's largest sag and its place, the profile along x at y =
+    `profile_y_m`)."""
+    x_axis, y_axis, z_axis = axes_m
+    grids = np.meshgrid(x_axis, y_axis, z_axis, indexing="ij")
+    points = np.stack([g.reshape(-1) for g in grids])
+    flat = displacement_m.reshape(3, -1)
+    faces = box_surface_faces(*displacement_m.shape[1:])
+    sag = -displacement_m[2][:, :, -1]
     ix, iy = np.unravel_index(int(np.argmax(sag)), sag.shape)
-    x_axis = bricks.lattice_axes_m[0]
-    jy = int(np.argmin(np.abs(bricks.lattice_axes_m[1] - scene.load_offset_y_m)))
-    profile = sag[:, jy]
-    x_peak = _parabolic_peak_x(x_axis, sag[:, iy], ix)
+    jy = int(np.argmin(np.abs(y_axis - profile_y_m)))
     return Solution(
-        deformed_mesh=deformed, undeformed_mesh=undeformed, displacement_m=displacement,
-        points_m=points, max_deflection_m=float(sag[ix, iy]), max_deflection_x_m=x_peak,
-        max_deflection_y_m=float(bricks.lattice_axes_m[1][iy]), profile_x_m=x_axis.copy(),
-        profile_m=profile, n_unknowns=3 * bricks.n_dofs, seconds=seconds,
-        max_strain=lattice_max_strain(bricks, displacement),
+        deformed_mesh=surface_trimesh(points + flat, faces),
+        undeformed_mesh=surface_trimesh(points, faces), displacement_m=flat, points_m=points,
+        max_deflection_m=float(sag[ix, iy]),
+        max_deflection_x_m=_parabolic_peak_x(x_axis, sag[:, iy], ix),
+        max_deflection_y_m=float(y_axis[iy]), profile_x_m=np.asarray(x_axis, float).copy(),
+        profile_m=sag[:, jy], n_unknowns=int(n_unknowns), seconds=seconds,
+        max_strain=float(max_strain), contact=contact,
     )
 
 

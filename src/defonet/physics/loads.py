@@ -2,10 +2,12 @@
 
 Wheel shares and contact patches are our documented assumptions, not manufacturer figures:
 the Kobuki base has two driven side wheels and two small castors (front and back). We take
-each side wheel to carry 30 % of the weight and each castor 20 % (the battery and the Kinect
-mast sit near the middle, and the sprung castors are pressed down; the paper reports the
-castors sinking most). Contact patches are the footprints of the rubber tyre (76 mm diameter,
-~20 mm wide, ~40 mm long in contact on a soft floor) and of the small castor ball (~15 mm).
+each side wheel to carry 35 % of the weight and each castor 15 % (the battery and the Kinect
+mast sit near the axle, over the driven wheels, which need the weight for traction; the
+castors only keep the base level). The wheels' shapes (for the rigid-wheel contact on foam)
+are in `physics.wheels`: a 76 mm × 20 mm tyre with 5 mm rounded edges, and a 50 mm ball for
+each castor. The fixed contact patches below belong to the landed linear patch model
+(`FoamScene`) only: in the contact model the patch is an output of the solve.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ TURTLEBOT2_MAX_PAYLOAD_KG = 5.0
 TURTLEBOT2_CLEARANCE_M = 0.015
 
 #: Share of the robot's weight on ONE wheel of each kind (2 side + 2 castors = 1.0).
-WHEEL_LOAD_SHARE = {"side": 0.30, "castor": 0.20}
+WHEEL_LOAD_SHARE = {"side": 0.35, "castor": 0.15}
 #: Contact patch of one wheel: (along the direction of travel, across) in metres.
 WHEEL_CONTACT_PATCH_M = {"side": (0.04, 0.02), "castor": (0.015, 0.015)}
 #: On a bridge the robot's side-wheel axle line spreads the load across the board: the two

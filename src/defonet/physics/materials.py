@@ -79,8 +79,10 @@ MATERIALS: dict[str, Material] = {
                  "200 GPa typical), nu = 0.3, 7850 kg/m3"),
         Material("pu_foam_soft", 60e3, 0.30, 30.0,
                  "soft flexible polyurethane foam: compressive modulus 10 kPa-1 MPa "
-                 "(Gibson & Ashby, Cellular Solids, 2nd ed., ch. 5); 60 kPa chosen so a "
-                 "loaded Turtlebot 2 castor sinks beyond 1.5 cm; nu ~0.3 for open-cell foam"),
+                 "(Gibson & Ashby, Cellular Solids, 2nd ed., ch. 5); 60 kPa chosen so that on 8 cm of "
+                 "it a Turtlebot 2 side wheel sinks 1.25 cm unloaded and 1.94 cm with 5 kg "
+                 "(hyperfoam contact FEM), either side of the 1.5 cm clearance; nu ~0.3 for "
+                 "open-cell foam at small strain (Gibson & Ashby ch. 5)"),
         Material("pu_foam_firm", 300e3, 0.30, 45.0,
                  "firm polyurethane foam (mattress/packaging grade), 0.1-1 MPa "
                  "(Gibson & Ashby, Cellular Solids, ch. 5); nu ~0.3"),

@@ -9,6 +9,8 @@ World frame (metres), shared by both scenes and by the voxel grids built around 
 - Foam: the block covers 0 ≤ x ≤ length_m and rests bonded on a rigid floor at z = −thickness.
 - Loads: downward uniform pressure over a rectangular patch on the top face, its centre at
   (load_position_m, load_offset_y_m); `force_n` is the patch's total force.
+- `WheelOnFoamScene` (the foam dataset's scene) is a rigid wheel pressed into a foam board
+  and lives in the wheel's own contact frame instead (see its docstring).
 """
 
 from __future__ import annotations
@@ -74,6 +76,11 @@ class _LoadedBox:
 
     def undeformed_mesh(self) -> trimesh.Trimesh:
         return box_mesh(*self.bounds_m())
+
+    def view_target_m(self) -> np.ndarray:
+        """What a depth camera looks at: the centre of the top face."""
+        lower, upper = self.bounds_m()
+        return np.array([(lower[0] + upper[0]) / 2, (lower[1] + upper[1]) / 2, upper[2]])
 
     def patch_bounds_m(self) -> tuple[float, float, float, float]:
         along, across = self.load_patch_m
@@ -165,3 +172,98 @@ class FoamScene(_LoadedBox):
         z = graded_axis(-self.thickness_m, 0.0, -reach, 0.0, self.fine_step_m,
                         self.coarse_step_m, self.growth)
         return x, y, z
+
+
+@dataclass(frozen=True)
+class WheelOnFoamScene:
+    """One rigid wheel of the robot on a foam board, in the wheel's contact frame.
+
+    Paper §IV-B predicts "the deformation around the point of contact of each wheel
+    separately", so this scene (its FEM block, its voxel grid, its depth view) is centred on
+    the contact point: the wheel's lowest point touches the board's top at the origin, x along
+    the board's length (the direction of travel), y across, z up; the board covers
+    −contact_x_m ≤ x ≤ board_length_m − contact_x_m and |y| ≤ board_width_m / 2 (the wheel on
+    the board's centre line) and rests bonded on a rigid floor at z = −thickness_m.
+
+    Only a block of half-size `window_m` around the contact is simulated: the dent decays
+    within a few contact lengths, so the board beyond adds cost, not accuracy. Where the window
+    cuts the board the cut faces are rollers (the board continues); where the board's real edge
+    is nearer, that face is free. `physics_model` picks the law: "hyperelastic" (Ogden–Storåkers
+    hyperfoam, finite strain) or "linear" (small-strain Hooke's law), both with the same
+    frictionless rigid-wheel contact (`physics.contact`).
+    """
+
+    board_length_m: float
+    board_width_m: float
+    thickness_m: float
+    material: Material | str
+    wheel: str
+    force_n: float
+    contact_x_m: float
+    physics_model: str = "hyperelastic"
+    window_m: float = 0.09
+    #: mesh: element size at the contact and far away, the growth between, the fine depth
+    #: (conf/dataset/foam.yaml `fem` says why these)
+    fine_step_m: float = 0.005
+    coarse_step_m: float = 0.02
+    growth: float = 1.4
+    fine_depth_m: float = 0.025
+    kind: str = field(default="foam", init=False)
+
+    def __post_init__(self) -> None:
+        from defonet.physics.hyperelastic import material_law
+        from defonet.physics.wheels import get_wheel
+
+        object.__setattr__(self, "material", get_material(self.material))
+        wheel = get_wheel(self.wheel)
+        material_law(self.material, self.physics_model)  # a known model the material suits
+        _positive("foam", board_length_m=self.board_length_m, board_width_m=self.board_width_m,
+                  thickness_m=self.thickness_m, window_m=self.window_m,
+                  fine_step_m=self.fine_step_m, coarse_step_m=self.coarse_step_m,
+                  fine_depth_m=self.fine_depth_m)
+        if not self.force_n > 0:
+            raise ConfigError(f"foam.force_n must be positive, got {self.force_n!r}")
+        along, across = wheel.footprint_half_m
+        if not along <= self.contact_x_m <= self.board_length_m - along:
+            raise ConfigError(
+                f"foam.contact_x_m={self.contact_x_m!r}: the {self.wheel} wheel "
+                f"({2 * along * 100:.1f} cm long) misses the {self.board_length_m} m board; "
+                f"its contact must lie within {along:.4g}..{self.board_length_m - along:.4g} m")
+        if across > self.board_width_m / 2:
+            raise ConfigError(f"foam.board_width_m={self.board_width_m!r} is narrower than the "
+                              f"{self.wheel} wheel")
+        if self.window_m < 2 * along:
+            raise ConfigError(f"foam.window_m={self.window_m!r} must be at least twice the "
+                              f"wheel's half-length ({along} m)")
+
+    @property
+    def load_position_m(self) -> float:
+        """Where along the board the wheel stands (the bridge's load position, for foam)."""
+        return float(self.contact_x_m)
+
+    @property
+    def edge_distance_m(self) -> float:
+        """Distance from the contact point to the nearer end of the board (along x)."""
+        return float(min(self.contact_x_m, self.board_length_m - self.contact_x_m))
+
+    def block(self):
+        """The simulated half block (`physics.contact.Block`)."""
+        from defonet.physics.contact import Block
+
+        x_lo = max(-self.contact_x_m, -self.window_m)
+        x_hi = min(self.board_length_m - self.contact_x_m, self.window_m)
+        y_hi = min(self.board_width_m / 2, self.window_m)
+        free = (x_lo > -self.window_m, x_hi < self.window_m, y_hi < self.window_m)
+        return Block((x_lo, x_hi), y_hi, self.thickness_m, free)
+
+    def bounds_m(self) -> tuple[np.ndarray, np.ndarray]:
+        block = self.block()
+        return (np.array([block.x_m[0], -block.y_max_m, -self.thickness_m]),
+                np.array([block.x_m[1], block.y_max_m, 0.0]))
+
+    def undeformed_mesh(self) -> trimesh.Trimesh:
+        return box_mesh(*self.bounds_m())
+
+    def view_target_m(self) -> np.ndarray:
+        """What a depth camera looks at: the contact point."""
+        return np.zeros(3)

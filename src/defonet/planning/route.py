@@ -268,20 +268,16 @@ def closed_form_deformation(robot_mass_kg: float | None = None) -> DeformationFn
     return deformation
 
 
-#: The foam FEM models a block this big around one wheel (or the region, if smaller): the sink
-#: under a few-cm patch decays within a few patch sizes, so a whole board adds cost, not accuracy.
-FOAM_FEM_BLOCK_M = 0.3
-
-
 def fem_deformation(robot_mass_kg: float | None = None) -> DeformationFn:
-    """Deformation from the FEM (physics.fem.solve): the robot at mid-span of a bridge; each
-    wheel kind alone at the centre of a foam block; the worst wheel counts. Results are cached
-    per (region, payload) since a map query repeats them.
+    """Deformation from the FEM: the robot at mid-span of a bridge (`physics.fem.solve`); each
+    wheel kind pressed into the middle of a foam board (the rigid-wheel hyperfoam contact of
+    `physics.fem.solve_wheel_path`); the worst wheel counts. Results are cached per (region,
+    payload) since a map query repeats them.
     """
     from defonet.physics.fem import solve
-    from defonet.physics.loads import TURTLEBOT2_MASS_KG, WHEEL_CONTACT_PATCH_M, robot_weight_n
+    from defonet.physics.loads import TURTLEBOT2_MASS_KG, WHEEL_LOAD_SHARE, robot_weight_n
     from defonet.physics.loads import wheel_force_n as wheel_n
-    from defonet.physics.scenes import BridgeScene, FoamScene
+    from defonet.physics.scenes import BridgeScene, WheelOnFoamScene
 
     mass_kg = TURTLEBOT2_MASS_KG if robot_mass_kg is None else robot_mass_kg
     cache: dict[tuple[str, float], float] = {}
@@ -296,13 +292,12 @@ def fem_deformation(robot_mass_kg: float | None = None) -> DeformationFn:
                                 region.span_m / 2)
             value = solve(scene).max_deflection_m
         elif region.kind == "foam":
-            length_m = min(region.size_m[0], FOAM_FEM_BLOCK_M)
-            width_m = min(region.size_m[1], FOAM_FEM_BLOCK_M)
+            length_m, width_m = region.size_m
             value = max(
-                solve(FoamScene(length_m, width_m, region.thickness_m, region.material,
-                                wheel_n(wheel, payload_kg, mass_kg), length_m / 2,
-                                wheel=wheel)).max_deflection_m
-                for wheel in WHEEL_CONTACT_PATCH_M
+                solve(WheelOnFoamScene(length_m, width_m, region.thickness_m, region.material,
+                                       wheel, wheel_n(wheel, payload_kg, mass_kg),
+                                       length_m / 2)).max_deflection_m
+                for wheel in WHEEL_LOAD_SHARE
             )
         else:
             raise UserError(f"region {region.name!r} of kind {region.kind!r} does not deform")
