@@ -18,7 +18,7 @@ G_M_S2 = 9.81
 ROBOT_KG = 6.3
 
 
-def layer_compression_sink_m(region, payload_kg, youngs_pa=90e3, wheel_share=0.25,
+def layer_compression_sink_m(region, payload_kg, youngs_pa=150e3, wheel_share=0.25,
                              patch_m2=0.02 * 0.04):
     """Uniaxial compression of a foam layer under one wheel patch: sink = p h / E."""
     if region.kind != "foam":

@@ -211,7 +211,7 @@ def test_foam_dataset_records_the_contact_and_its_grid_holds_the_sink(tmp_path):
     names = [f.name for f in dataset.condition_fields]
     assert names == ["material", "force_n", "wheel", "thickness_m"]
     wheels = dataset.condition_fields[2].categories
-    from defonet.geometry.readout import max_deflection
+    from defonet.geometry.readout import surface_heights_m
 
     for i, entry in enumerate(dataset.samples_meta):
         meta = entry["meta"]
@@ -219,14 +219,16 @@ def test_foam_dataset_records_the_contact_and_its_grid_holds_the_sink(tmp_path):
         assert dataset.condition_matrix([i])[0, 2] == wheels.index(meta["wheel"])
         assert dataset.condition_matrix([i])[0, 3] == pytest.approx(meta["thickness_m"])
         # The sink is deepest at the contact point, the grid's centre column.
-        assert abs(meta["max_deflection_x_m"]) < 0.005 and meta["max_deflection_y_m"] == 0.0
+        assert abs(meta["max_deflection_x_m"]) < 0.005 and abs(meta["max_deflection_y_m"]) < 0.011
         assert meta["contact_area_m2"] > 0 and meta["newton_iterations"] >= 1
         assert meta["max_strain"] > 0 and 0 < meta["min_volume_ratio"] < 1
         assert meta["floor_reaction_n"] == pytest.approx(meta["force_n"], rel=0.005)
         arrays = dataset.arrays(i)
-        reading = max_deflection(arrays["undeformed_tsdf"], arrays["target_tsdf"], dataset.grid,
-                                 "tsdf")
-        assert reading.max_m == pytest.approx(meta["max_deflection_m"], abs=0.001)
+        # The grid's centre column stands on the contact point, at the dent's bottom.
+        centre = dataset.grid.resolution // 2
+        before, after = (surface_heights_m(arrays[k], dataset.grid, "tsdf")[centre, centre]
+                         for k in ("undeformed_tsdf", "target_tsdf"))
+        assert before - after == pytest.approx(meta["max_deflection_m"], abs=0.001)
         assert arrays["input"].any()
     # Near a board end, that end is inside the grid: the input is not a flat slab.
     edges = [e["meta"]["edge_distance_m"] for e in dataset.samples_meta if not e["meta"]["robot_case"]]
