@@ -16,6 +16,7 @@ stages:
         - src/defonet/geometry
         - src/defonet/data/dataset.py
         - src/defonet/data/simulate.py
+        - src/defonet/data/foam_paths.py
         - conf/simulate.yaml
         - conf/dataset/${key}.yaml
       params:

@@ -8,8 +8,10 @@ factorisation as a dataset's later samples of the same plank do), the
 voxelisation of the deformed body and the synthetic depth view, i.e. one dataset sample end to
 end (the undeformed body's grids are memoised per dataset, so they are not counted). Both wall
 and CPU seconds are reported: on a shared machine CPU seconds are the fairer figure. Accuracy:
-bridges against Euler–Bernoulli (full-width strip load), foam against Steinbrenner's layered
-Boussinesq estimate.
+bridges against Euler–Bernoulli (full-width strip load), the landed linear foam patch model
+against Steinbrenner's layered Boussinesq estimate. The foam dataset's rigid-wheel hyperfoam
+contact is timed per converged load step of one load path (payloads 0–5 kg, six steps), which
+is what a foam dataset pays per sample besides voxelising.
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ from defonet.config import compose  # noqa: E402
 from defonet.data import simulate as sim  # noqa: E402
 from defonet.geometry.voxelize import voxelize_mesh  # noqa: E402
 from defonet.physics import beam  # noqa: E402
-from defonet.physics.fem import solve  # noqa: E402
+from defonet.physics.fem import solve, solve_wheel_path  # noqa: E402
 from defonet.physics.indentation import layered_centre_sink_m  # noqa: E402
 from defonet.physics.loads import robot_weight_n, wheel_force_n  # noqa: E402
-from defonet.physics.scenes import BridgeScene, FoamScene  # noqa: E402
+from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene  # noqa: E402
 
 
 def timed(fn, reps: int):
@@ -86,6 +88,25 @@ def beam_accuracy() -> list[dict]:
     return rows
 
 
+def wheel_path_timing() -> list[dict]:
+    """Seconds per converged hyperelastic load step: one path per wheel, 8 cm soft foam."""
+    import numpy as np
+
+    rows = []
+    for wheel in ("castor", "side"):
+        forces = [wheel_force_n(wheel, p) for p in np.linspace(0.0, 5.0, 6)]
+        scene = WheelOnFoamScene(0.4, 0.4, 0.08, "pu_foam_soft", wheel, forces[0], 0.2)
+        w0, c0 = time.perf_counter(), time.process_time()
+        solutions = solve_wheel_path(scene, forces)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        rows.append({"wheel": wheel, "unknowns": solutions[0].n_unknowns, "steps": len(forces),
+                     "path_s": wall, "path_cpu_s": cpu, "step_s": wall / len(forces),
+                     "newton_per_step": float(np.mean([s.contact["newton_iterations"]
+                                                       for s in solutions])),
+                     "sinks_cm": [round(100 * s.max_deflection_m, 3) for s in solutions]})
+    return rows
+
+
 def foam_accuracy() -> list[dict]:
     rows = []
     for wheel in ("castor", "side"):
@@ -117,14 +138,14 @@ def main() -> int:
             bench_dataset_sample("generalisation", BridgeScene(1.3, 0.3, 0.008, "plywood",
                                                                robot_weight_n(5.0), 0.65),
                                  args.reps),
-            bench_dataset_sample("foam", FoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
-                                                   wheel_force_n("castor", 5.0), 0.2,
-                                                   wheel="castor"), max(1, args.reps // 2)),
-            bench_dataset_sample("foam", FoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
-                                                   wheel_force_n("side", 5.0), 0.2,
-                                                   wheel="side"), max(1, args.reps // 2)),
+            bench_dataset_sample("foam", WheelOnFoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
+                                                          "castor", wheel_force_n("castor", 5.0),
+                                                          0.2), max(1, args.reps // 2)),
+            bench_dataset_sample("foam", WheelOnFoamScene(0.4, 0.4, 0.08, "pu_foam_soft",
+                                                          "side", wheel_force_n("side", 5.0),
+                                                          0.2), max(1, args.reps // 2)),
         ]
-        beams, foams = beam_accuracy(), foam_accuracy()
+        beams, foams, paths = beam_accuracy(), foam_accuracy(), wheel_path_timing()
     print("| dataset | unknowns | FEM first s (cpu) | FEM s (cpu) | voxelise s (cpu) | view s (cpu) "
           "| sample s (cpu) |")
     print("|---|---|---|---|---|---|---|")
@@ -138,13 +159,21 @@ def main() -> int:
     for r in beams:
         print(f"| {r['case']} | {r['fem_m'] * 1e3:.3f} | {r['beam_m'] * 1e3:.3f} | "
               f"{r['error_pct']:+.2f} |")
-    print("\n| foam case (soft PU, 8 cm) | FEM mm | layered Boussinesq mm | error % |")
+    print("\n| hyperfoam load path (soft PU, 8 cm, payload 0..5 kg) | unknowns | steps | path s "
+          "(cpu) | s per load step | Newton its per step | sinks cm |")
+    print("|---|---|---|---|---|---|---|")
+    for r in paths:
+        print(f"| {r['wheel']} wheel | {r['unknowns']} | {r['steps']} | {r['path_s']:.2f} "
+              f"({r['path_cpu_s']:.2f}) | {r['step_s']:.2f} | {r['newton_per_step']:.1f} | "
+              f"{', '.join(f'{v:.2f}' for v in r['sinks_cm'])} |")
+    print("\n| linear patch model (landed; soft PU, 8 cm) | FEM mm | layered Boussinesq mm | error % |")
     print("|---|---|---|---|")
     for r in foams:
         print(f"| {r['case']} | {r['fem_m'] * 1e3:.2f} | {r['estimate_m'] * 1e3:.2f} | "
               f"{r['error_pct']:+.2f} |")
     if args.json:
-        args.json.write_text(json.dumps({"samples": samples, "beam": beams, "foam": foams},
+        args.json.write_text(json.dumps({"samples": samples, "beam": beams, "foam": foams,
+                                         "wheel_paths": paths},
                                         indent=1))
     return 0
 

@@ -27,7 +27,7 @@ TINY_DATASETS = {
     "bridge": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
     "foam": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.009 "
             "dataset.grid.origin_m=[-0.0675,-0.0675,-0.1233] dataset.fem.fine_step_m=0.008 "
-            "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=4",
+            "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=2",
     "generalisation": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.088",
 }
 TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}
