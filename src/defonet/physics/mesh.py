@@ -3,7 +3,7 @@
 Bodies here are axis-aligned boxes (planks, foam blocks), so every mesh is a tensor product of
 three 1-D coordinate lists. Mesh lines are placed on the load patch's edges, so the pressure
 covers whole facets exactly; nodes too close to a patch edge are dropped rather than leaving a
-sliver element (DESIGN §4 pitfall).
+sliver element.
 
 The surface is built from the lattice of degree-of-freedom points (corners, and for quadratic
 elements also edge, face and cell midpoints), which sit on a tensor lattice for these meshes.

@@ -117,7 +117,7 @@ class BridgeScene(_LoadedBox):
 
     def mesh_axes_m(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, x1, y0, y1 = self.patch_bounds_m()
-        # ~20 quadratic elements resolve a span's bending to 0.3 % (DESIGN §4); longer spans
+        # ~20 quadratic elements resolve a span's bending to 0.3 % (docs/physics.md); longer spans
         # keep elements under 5 cm so the 4 cm load patch stays resolved.
         n_along = self.elements_along or max(20, int(np.ceil(self.length_m / 0.05 - 1e-9)))
         # No mesh lines at the patch's ends along the span: the load is integrated exactly over
