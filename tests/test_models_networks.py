@@ -62,7 +62,7 @@ def test_paper_model_size_built_on_the_meta_device():
     assert out["logits"].shape == (1, 64, 64, 64) and "tsdf" not in out
     n = count_parameters(generator)
     assert n == expected_generator_parameters(spec)
-    # the two FC layers alone: 2 · 4³·512 · 5000 ≈ 328 M (DESIGN §2: ~330 M)
+    # the two FC layers alone: 2 · 4³·512 · 5000 ≈ 328 M (docs/architecture.md: ~330 M)
     assert 3.2e8 < n < 4.0e8
 
 

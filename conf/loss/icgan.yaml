@@ -1,4 +1,4 @@
-# IcGAN losses (paper §III-C; defaults from the authors' code, DESIGN §2).
+# IcGAN losses (paper §III-C; defaults from the authors' code, docs/architecture.md).
 name: icgan
 # Weighted BCE: weight of occupied voxels (1 - alpha for empty ones).
 alpha: 0.85

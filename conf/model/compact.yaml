@@ -1,5 +1,5 @@
 # The wider CPU model (the default until slim, conf/model/slim.yaml, did as well in 5-minute
-# trainings at a quarter of the FLOPs): strided encoder convs (2.6x faster than max-pool on CPU, DESIGN §4), small
+# trainings at a quarter of the FLOPs): strided encoder convs (2.6x faster than max-pool on CPU, docs/architecture.md), small
 # channels and latent, TSDF head on so sub-voxel deflections are resolvable, and the condition
 # and the voxel coordinates fed to every decoder level (models.generator: in a 6-minute CPU
 # training they cut the bridge validation error from 0.43 to 0.30 voxel at batch 2).

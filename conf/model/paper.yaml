@@ -1,4 +1,4 @@
-# The paper's / authors' sizes (DESIGN §2): 64/128/256/512 channels, stride-1 4^3 convs with
+# The paper's / authors' sizes (docs/architecture.md): 64/128/256/512 channels, stride-1 4^3 convs with
 # 2^3 max-pool, latent 5000, occupancy output. ~360 M parameters: a GPU model.
 name: paper
 resolution: 64

@@ -1,4 +1,4 @@
-"""MLflow set-up (DESIGN §6): tracking URI, experiment, run tags, artifacts, figures.
+"""MLflow set-up (docs/architecture.md): tracking URI, experiment, run tags, artifacts, figures.
 
 The default store is embedded: `sqlite:///mlflow.db` with artifacts in `mlartifacts/` (MLflow
 rejects plain-folder stores now). Both come from the config, whose defaults read the

@@ -1,7 +1,7 @@
 """Condition encoders: raw physical condition values → the vector the networks see.
 
 A dataset stores raw values (`ConditionField`s: force in N, position in m, material index), so
-the encoding is a training choice, not a data choice. Four encodings (paper §III, DESIGN §2):
+the encoding is a training choice, not a data choice. Four encodings (paper §III, docs/architecture.md):
 
 - `onehot`: every continuous field discretised into `bins` equal bins over its training range,
   one-hot per field; categorical fields one-hot over their categories.

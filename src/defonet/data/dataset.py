@@ -1,4 +1,4 @@
-"""The dataset format (DESIGN §5): a folder with `manifest.json` and checksummed shards.
+"""The dataset format (docs/architecture.md): a folder with `manifest.json` and checksummed shards.
 
 ```
 <dataset>/

@@ -1,6 +1,6 @@
 """Depth images: synthetic rendering, Kinect-like noise, loading real images, back-projection.
 
-One code path for synthetic and real depth (DESIGN §4): a depth image in metres (NaN = no
+One code path for synthetic and real depth (docs/architecture.md): a depth image in metres (NaN = no
 measurement) plus a `PinholeCamera` → world points → points inside a region of interest → a
 partial occupancy grid on the dataset's `GridSpec`. `partial_view_occupancy` renders a mesh and
 then takes exactly the path a robot's depth image takes (`depth_to_occupancy`).

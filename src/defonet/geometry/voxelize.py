@@ -20,7 +20,7 @@ rtree and takes seconds per 64³ grid):
 * TSDF (KinectFusion-style, in voxel units): the exact Euclidean distance from each voxel
   centre to the nearest triangle, evaluated only within the truncation band around each
   triangle, signed by the winding number at the centre (+ outside, − inside), clipped to
-  ±truncation. Its zero crossing keeps the surface's position inside a voxel (DESIGN §4).
+  ±truncation. Its zero crossing keeps the surface's position inside a voxel (docs/architecture.md).
 """
 
 from __future__ import annotations

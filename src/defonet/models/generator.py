@@ -1,7 +1,7 @@
 """The Defo-Net generator: a conditional 3-D autoencoder with skip connections (paper §III-A).
 
 Encoder: `len(channels)` levels of a 4³ conv + leaky ReLU, each halving the resolution, either by
-a 2³ max-pool after a stride-1 conv (the paper) or by the conv's own stride 2 (DESIGN §4:
+a 2³ max-pool after a stride-1 conv (the paper) or by the conv's own stride 2 (docs/architecture.md:
 2.6× faster on CPU and more accurate in a fixed time). Two FC layers squeeze the bottom feature
 map into a latent vector and, after the encoded condition is appended, back. The decoder mirrors
 the encoder with 4³ stride-2 transposed convs; before each one the encoder's feature map of the

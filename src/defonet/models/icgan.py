@@ -1,4 +1,4 @@
-"""The IcGAN as a LightningModule with manual optimisation (paper §III, DESIGN §2).
+"""The IcGAN as a LightningModule with manual optimisation (paper §III, docs/architecture.md).
 
 Per training step: `critic_steps` critic updates (Wasserstein loss + gradient penalty), then one
 generator update on β L_AE + (1−β) L_gan. With β = 1 (the autoencoder baseline) the critic is

@@ -1,4 +1,4 @@
-"""Losses of the IcGAN (paper §III-C, DESIGN §2).
+"""Losses of the IcGAN (paper §III-C, docs/architecture.md).
 
 - `weighted_bce`: L_AE = −α t log o − (1−α)(1−t) log(1−o), averaged over voxels; α > 0.5 weighs
   the few occupied voxels up (a 64³ grid is mostly empty). Computed from logits for stability.

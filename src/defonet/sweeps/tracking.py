@@ -28,7 +28,7 @@ RUN_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "KILLED", "FAIL": "FAILED"}
 
 
 def artifact_root_for(tracking_uri: str) -> str | None:
-    """Artifacts beside a sqlite store (`<db folder>/mlartifacts`), as DESIGN §6 asks."""
+    """Artifacts beside a sqlite store (`<db folder>/mlartifacts`), as docs/architecture.md asks."""
     if not tracking_uri.startswith("sqlite:///") or ":memory:" in tracking_uri:
         return None
     # sqlite:///rel.db is relative to the working directory, sqlite:////abs.db absolute.
