@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import os
 import subprocess
 import sys
@@ -145,6 +146,17 @@ def test_foam_plan_is_load_paths_with_the_paper_cases_in_test():
     # Some boards end inside the grid, and thicknesses vary.
     assert any(path[0].scene.edge_distance_m < 0.07 for path in paths)
     assert np.ptp([path[0].scene.thickness_m for path in paths]) > 0.03
+    # Every board material and wheel gets a fair share of the random paths (±1), and the held-
+    # out paths are not all one pair.
+    randoms = [path[0] for path in paths if not path[0].robot_case]
+    pairs = collections.Counter((s.scene.material.name, s.scene.wheel) for s in randoms)
+    assert len(pairs) == 4 and max(pairs.values()) - min(pairs.values()) <= 1
+    held_out = {(s.scene.material.name, s.scene.wheel) for s in randoms if s.split != "train"}
+    assert len(held_out) >= 3
+    # Thicknesses are stratified: every quarter of the range holds a path.
+    low, high = cfg["board"]["thickness_m"]
+    quarters = {int(4 * (s.scene.thickness_m - low) / (high - low)) for s in randoms}
+    assert quarters >= {0, 1, 2, 3}
     assert [f.name for f in sim.condition_fields(cfg)] == [
         "material", "force_n", "wheel", "thickness_m"]
     sim.check_fits_grid(specs, sim.grid_from_config(cfg))

@@ -1,7 +1,9 @@
 # @package _global_
 # Paper scenario: foam. python src/train.py +experiment=foam
-# CPU budget (docs/architecture.md): slim model (+profile=cpu), the fast optimiser schedule and a 5-minute wall-clock
-# cap per training, so `make repro` (six trainings) fits 40 minutes on 2 cores. The cap usually
+# CPU budget (docs/architecture.md): slim model (+profile=cpu), the fast optimiser schedule and a
+# 6-minute wall-clock cap (the other experiments: 5). The foam IcGAN's validation error breaks
+# through only after ~5 epochs of ~45 s on a 2-core Xeon without AMX (it learns the dent before
+# the far field), so a minute more keeps the break-through inside the cap. The cap usually
 # ends the run before max_epochs, and a capped run is not bit-reproducible (its log says so).
 defaults:
   - override /optim: fast
@@ -17,4 +19,4 @@ loss:
   tsdf_change_weight: 200
 trainer:
   max_epochs: 12
-  max_time: "00:00:05:00"
+  max_time: "00:00:06:00"

@@ -88,8 +88,11 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
     if n_cases > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {n_cases} fixed cases")
     remaining = n_samples - n_cases
+    n_random = math.ceil(remaining / per_path)
+    combos = _balanced_combos(cfg, n_random, rng)
+    thicknesses = _stratified(thickness_range, n_random, rng)
     randoms = []
-    for index in range(math.ceil(remaining / per_path)):
+    for index in range(n_random):
         count = min(per_path, remaining - index * per_path)
         near_edge = bool(rng.random() < near_fraction)
         if near_edge:
@@ -100,12 +103,11 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
             contact = float(rng.uniform(min(window_m, length_m / 2),
                                         max(length_m - window_m, length_m / 2)))
         randoms.append({
-            "material": str(rng.choice(list(cfg["materials"]))),
-            "wheel": str(rng.choice(list(cfg["wheels"]))),
-            "thickness_m": float(rng.uniform(*thickness_range)), "contact_x_m": contact,
+            "material": combos[index][0], "wheel": combos[index][1],
+            "thickness_m": thicknesses[index], "contact_x_m": contact,
             "payloads": sorted(float(p) for p in rng.uniform(*payload_range, size=count)),
             "robot_case": False, "near_edge": near_edge})
-    for path, split in zip(randoms, _path_splits(cfg, len(randoms), rng)):
+    for path, split in zip(randoms, _path_splits(cfg, combos, rng)):
         path["split"] = split
     prefix = cfg.get("name", "foam")
     planned, number = [], 0
@@ -123,7 +125,27 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
     return planned
 
 
-def _path_splits(cfg: dict, n_paths: int, rng: np.random.Generator) -> list[str]:
+def _balanced_combos(cfg: dict, n_paths: int, rng: np.random.Generator) -> list[tuple[str, str]]:
+    """Every (material, wheel) pair as often as the others (±1), in random order: drawn
+    independently, a 20-path dataset once held 7 soft-foam paths to 15 firm ones, and the soft
+    board is the one whose sinks decide the route."""
+    pairs = [(str(m), str(w)) for m in cfg["materials"] for w in cfg["wheels"]]
+    cycle = [pairs[i % len(pairs)] for i in range(n_paths)]
+    return [cycle[i] for i in rng.permutation(n_paths)]
+
+
+def _stratified(interval: tuple[float, float], n: int, rng: np.random.Generator) -> list[float]:
+    """n values, one uniform draw in each of n equal slices of the interval, in random order
+    (a one-dimensional Latin hypercube: no thickness range is left without a path)."""
+    low, high = interval
+    slices = (rng.permutation(n) + rng.random(n)) / max(n, 1)
+    return [float(low + (high - low) * u) for u in slices]
+
+
+def _path_splits(cfg: dict, combos: list[tuple[str, str]], rng: np.random.Generator) -> list[str]:
+    """val, test or train per path. The val and test paths are taken round-robin over the
+    (material, wheel) pairs, so a small held-out split is not all one board and wheel."""
+    n_paths = len(combos)
     val_fraction = float(cfg.get("val_fraction", 0.15))
     test_fraction = float(cfg.get("test_fraction", 0.15))
     if not (0 <= val_fraction < 1 and 0 <= test_fraction < 1 and val_fraction + test_fraction < 1):
@@ -133,7 +155,12 @@ def _path_splits(cfg: dict, n_paths: int, rng: np.random.Generator) -> list[str]
     n_test = int(round(test_fraction * n_paths))
     if n_paths >= 3:  # at least one path in each split once there are enough paths
         n_val, n_test = max(n_val, 1), max(n_test, 1)
-    order = rng.permutation(n_paths)
+    shuffled = rng.permutation(n_paths)
+    seen: dict[tuple[str, str], int] = {}
+    turn = {}
+    for index in shuffled:
+        turn[int(index)] = seen[combos[index]] = seen.get(combos[index], -1) + 1
+    order = sorted(shuffled.tolist(), key=lambda i: turn[i])
     splits = [""] * n_paths
     for rank, index in enumerate(order):
         splits[index] = "val" if rank < n_val else ("test" if rank < n_val + n_test else "train")
