@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from defonet import outputs
 from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
 from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess, check_clearance_m
@@ -134,17 +133,7 @@ def surface_mesh(values: np.ndarray, grid: GridSpec, level: float = 0.5):
 
 def write_atomic(path: str | Path, data: bytes) -> Path:
     """Write bytes to a temporary sibling, then rename: readers never see half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return outputs.write_bytes_atomic(path, data)
 
 
 MESH_SUFFIXES = (".ply", ".glb", ".obj", ".stl")

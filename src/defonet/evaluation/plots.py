@@ -10,11 +10,11 @@ import csv
 import io
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
+from defonet import outputs
 from defonet.geometry.grid import GridSpec
 
 PROFILE_COLUMNS = ("case", "x_m", "predicted_m", "fem_m", "target_m", "no_deformation_m",
@@ -24,10 +24,7 @@ MAX_RENDER_POINTS = 6000
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    staging.write_bytes(data)
-    os.replace(staging, path)
+    outputs.write_bytes_atomic(path, data)
 
 
 def _pyplot():

@@ -9,8 +9,6 @@ prediction encodes its condition and reads its output exactly as training did.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from defonet import outputs
 from defonet.data.conditions import ConditionEncoder
 from defonet.data.dataset import ConditionField
 from defonet.errors import UserError, one_line
@@ -33,15 +32,8 @@ TSDF_OCCUPIED_BELOW_VOXELS = 0.5
 
 
 def _atomic_torch_save(obj: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with outputs.atomic_path(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _to_plain(value):

@@ -10,14 +10,13 @@ runs on FEM truth, on a closed form or on a trained network's prediction.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from defonet import outputs
 from defonet.errors import UserError
 from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess
 from defonet.planning.terrain import Region, TerrainMap
@@ -208,16 +207,11 @@ def plot_route(terrain: TerrainMap, plan: RoutePlan | None, path: str | Path) ->
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="upper right", fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{path.stem}-", dir=path.parent)
-    os.close(handle)
     try:
-        fig.savefig(tmp, dpi=100, bbox_inches="tight")
-        os.replace(tmp, path)
+        with outputs.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from defonet import outputs
 from defonet.sweeps import tracking
 from defonet.sweeps.spec import SweepSpec
 
@@ -123,16 +123,15 @@ def ablation_chart(report: dict, path: Path) -> None:
         axis.set_xlabel(report["group_by"])
         axis.set_title(metric, fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with outputs.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100)
+    finally:
+        plt.close(fig)
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    outputs.write_text_atomic(path, text)
 
 
 def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, parent_id: str) -> dict:
