@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 
 export MLFLOW_TRACKING_URI ?= sqlite:///mlflow.db
+# No usage data leaves the machine: MLflow telemetry off (DVC analytics: .dvc/config).
+export MLFLOW_DISABLE_TELEMETRY ?= true
 export DEFONET_ACCELERATOR ?= cpu
 
 .PHONY: install test lint repro ui clean bench

@@ -20,6 +20,9 @@ seed: 0
 # null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included);
 # or a path to a Lightning .ckpt.
 ckpt_path: null
+# A fresh training (ckpt_path null) refuses a model_dir that already holds a generator.pt
+# unless this is true: a forgotten ckpt_path=last must not overwrite a trained model.
+overwrite: false
 # The validation metric that picks the exported generator.pt (and Lightning's best.ckpt):
 # the max-deflection error by default; physnet, whose task is shape, picks by val/iou.
 monitor:

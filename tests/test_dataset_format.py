@@ -117,11 +117,16 @@ def test_staging_left_by_a_killed_writer_is_cleared_but_a_live_one_is_kept(tmp_p
     finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                               capture_output=True, text=True, check=True)
     dead_pid = int(finished.stdout)  # exited, so no process has this pid (barring reuse)
-    abandoned = tmp_path / f"ds.partial-{dead_pid}"
+    from defonet import outputs
+
+    # Staging folders are ours only when marked (see test_output_safety for lookalikes).
+    abandoned = tmp_path / f"ds.partial-{dead_pid}-0a1b2c3d"
     abandoned.mkdir()
+    outputs.mark(abandoned, "dataset")
     (abandoned / "shard-00000.npz").write_bytes(b"half written")
-    live = tmp_path / f"ds.partial-{os.getppid()}"
+    live = tmp_path / f"ds.partial-{os.getppid()}-0a1b2c3d"
     live.mkdir()
+    outputs.mark(live, "dataset")
     write_dataset(tmp_path / "ds", make_samples(), GRID, FIELDS)
     assert not abandoned.exists()
     assert live.exists()

@@ -42,6 +42,41 @@ def test_user_errors_become_one_line_and_exit_code_2(capsys):
     assert err.startswith("prog: error: material 'unobtainium' is unknown; known: steel")
 
 
+def test_a_bug_is_one_line_naming_a_log_that_holds_the_traceback(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("DEFONET_LOG_DIR", str(tmp_path / "logs"))
+
+    def buggy():
+        return {}["missing key"]
+
+    with pytest.raises(SystemExit) as info:
+        run_guarded(buggy, program="prog")
+    assert info.value.code == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("prog: internal error: KeyError: 'missing key'")
+    logs = list((tmp_path / "logs").iterdir())
+    assert len(logs) == 1 and str(logs[0]) in err
+    text = logs[0].read_text()
+    assert "Traceback (most recent call last)" in text and "buggy" in text
+
+
+def test_a_full_disk_is_one_line_naming_the_file(capsys, tmp_path, monkeypatch):
+    import errno
+
+    monkeypatch.setenv("DEFONET_LOG_DIR", str(tmp_path / "logs"))
+
+    def disk_full():
+        raise OSError(errno.ENOSPC, "No space left on device", "data/datasets/bridge/shard-3.npz")
+
+    with pytest.raises(SystemExit) as info:
+        run_guarded(disk_full, program="simulate")
+    assert info.value.code == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("simulate: error: No space left on device: "
+                          "data/datasets/bridge/shard-3.npz")
+
+
 def test_product_never_refers_to_shared_folder():
     """Users have no workplace folder beside the clone; the product must not reach for one."""
     # Built from parts so this test does not itself contain the path it forbids.

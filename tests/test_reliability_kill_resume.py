@@ -141,7 +141,7 @@ def test_killed_simulate_leaves_no_dataset_and_a_rerun_completes_it(tmp_path):
     dataset = open_dataset(out)
     assert len(dataset) == 10
     assert sorted(p.name for p in out.iterdir()) == [
-        "manifest.json", *[f"shard-{k:05d}.npz" for k in range(5)]]
+        ".defonet-output.json", "manifest.json", *[f"shard-{k:05d}.npz" for k in range(5)]]
     assert all(np.isfinite(m["meta"]["max_deflection_m"]) for m in dataset.samples_meta)
     # The dead writer's staging folder must not linger beside the dataset either.
     leftovers = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("ds."))

@@ -8,6 +8,7 @@ explicitly to Lightning's `MLFlowLogger`, never left to a process-wide default.
 
 from __future__ import annotations
 
+import re
 import subprocess
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,6 +20,15 @@ DEFAULT_ARTIFACT_ROOT = "mlartifacts"
 PARENT_RUN_TAG = "mlflow.parentRunId"
 #: MLflow refuses param values longer than this.
 MAX_PARAM_CHARS = 6000
+
+
+# scheme://user:password@host -> scheme://user:***@host (a password never reaches a log)
+_CREDENTIALS = re.compile(r"(?P<head>[A-Za-z][A-Za-z0-9+.\-]*://[^:/@\s]*):(?P<secret>[^@/\s]+)@")
+
+
+def redact_credentials(text: str) -> str:
+    """`text` with the password of every URL in it replaced by `***` (the user name stays)."""
+    return _CREDENTIALS.sub(r"\g<head>:***@", text)
 
 
 def git_commit(repo_dir: str | Path | None = None) -> str:
@@ -68,10 +78,11 @@ def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str 
 
 
 def loggable_params(flat: Mapping[str, object]) -> dict[str, str]:
-    """Flattened config → MLflow params (strings, None shown as "null", long values cut)."""
+    """Flattened config → MLflow params (strings, None shown as "null", long values cut,
+    passwords in URLs redacted)."""
     out = {}
     for key, value in flat.items():
-        text = "null" if value is None else str(value)
+        text = "null" if value is None else redact_credentials(str(value))
         out[key] = text[:MAX_PARAM_CHARS]
     return out
 

@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,6 +28,7 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
+from defonet import outputs
 from defonet.config import flatten, require
 from defonet.data.conditions import KINDS
 from defonet.data.datamodule import DefoDataModule
@@ -142,17 +141,19 @@ def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
     return path
 
 
+def _check_fresh_start(cfg: DictConfig, model_dir: Path, resume: Path | None) -> None:
+    """A fresh training would overwrite the exported model at its first validation: refuse
+    unless asked to (`overwrite=true`) or resuming (`ckpt_path=last`)."""
+    existing = model_dir / GENERATOR_FILE
+    if resume is None and existing.exists() and not bool(cfg.get("overwrite", False)):
+        raise UserError(f"paths.model_dir={model_dir} already holds a trained model "
+                        f"({GENERATOR_FILE}); resume it with ckpt_path=last, or pass "
+                        f"overwrite=true to train a new one in its place")
+
+
 # -- atomic files ----------------------------------------------------------------------------
 def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    outputs.write_text_atomic(path, text)
 
 
 def _floats(metrics: dict) -> dict[str, float]:
@@ -356,6 +357,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     validate_config(cfg)
     model_dir = Path(str(cfg.paths.model_dir))
     resume = _resume_path(cfg, model_dir)
+    _check_fresh_start(cfg, model_dir, resume)
     if cfg.trainer.get("threads"):
         torch.set_num_threads(int(cfg.trainer.threads))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
@@ -394,7 +396,10 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
         _log_params(logger, loggable_params(flatten(cfg)))
         _atomic_write_text(model_dir / RUN_ID_FILE, run_id + "\n")
     if trainer.is_global_zero:
-        _atomic_write_text(model_dir / CONFIG_FILE, OmegaConf.to_yaml(cfg, resolve=True))
+        from defonet.tracking import redact_credentials
+
+        _atomic_write_text(model_dir / CONFIG_FILE,
+                           redact_credentials(OmegaConf.to_yaml(cfg, resolve=True)))
 
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
 

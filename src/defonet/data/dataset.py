@@ -18,8 +18,9 @@ Per sample a shard holds (R = grid resolution):
                         index into their `categories`)
 
 Shards are written as zip files with fixed timestamps, so the same content gives the same bytes.
-A dataset is written to a temporary sibling folder and renamed into place, so a crash never
-leaves a half dataset where readers look.
+A dataset is written to a marked staging sibling folder and renamed into place, so a crash never
+leaves a half dataset where readers look, and only a defonet dataset is ever replaced
+(defonet.outputs).
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import shutil
 import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -36,11 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
+from defonet import outputs
 from defonet.errors import DataError
 from defonet.geometry.grid import GridSpec
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+#: The output-marker kind of a dataset folder (defonet.outputs).
+DATASET_KIND = "dataset"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 GRID_ARRAYS_BITS = ("input_bits", "target_bits", "undeformed_bits")
@@ -138,6 +140,24 @@ def _condition_row(sample: Sample, fields: Sequence[ConditionField]) -> list[flo
     return row
 
 
+def is_dataset_folder(folder: Path) -> bool:
+    """A dataset written before output markers existed: its manifest names our format."""
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and "format_version" in manifest and "shards" in manifest
+
+
+def check_dataset_out(out_dir: str | Path, overwrite: bool, setting: str = "out") -> Path:
+    """Refuse before any work: an existing folder without overwrite, or one that is not ours."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise DataError(f"{setting}={out_dir}: the dataset folder already exists "
+                        f"(pass overwrite=true to replace it)")
+    return outputs.check_replaceable(out_dir, DATASET_KIND, setting, is_dataset_folder)
+
+
 def write_dataset(
     out_dir: str | Path,
     samples: Iterable[Sample],
@@ -147,58 +167,14 @@ def write_dataset(
     samples_per_shard: int = 64,
     overwrite: bool = False,
 ) -> Path:
-    """Write a dataset atomically: into `<out_dir>.partial-<pid>`, then renamed to `out_dir`."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not overwrite:
-        raise DataError(f"dataset folder already exists: {out_dir} (refusing to overwrite)")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    _remove_abandoned_siblings(out_dir)
-    staging = out_dir.with_name(f"{out_dir.name}.partial-{os.getpid()}")
-    if staging.exists():
-        shutil.rmtree(staging)
-    staging.mkdir()
-    try:
+    """Write a dataset atomically: into a marked staging sibling, then renamed to `out_dir`.
+    An existing `out_dir` is replaced (with `overwrite`) only if it is a defonet dataset."""
+    out_dir = check_dataset_out(out_dir, overwrite)
+    with outputs.staged_folder(out_dir, DATASET_KIND, "out", is_dataset_folder) as staging:
         manifest = _write_shards(staging, samples, grid, condition_fields, samples_per_shard)
         manifest["provenance"] = provenance or {}
         (staging / MANIFEST).write_bytes(_json_bytes(manifest))
-        replace_folder(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return out_dir
-
-
-def _pid_is_running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
-
-
-def _remove_abandoned_siblings(out_dir: Path) -> None:
-    """A writer killed with -9 cannot clean up: remove the staging/retired folders of writers
-    that no longer run (pids are per host, so datasets on shared disks should not be written by
-    two hosts at once)."""
-    for marker in (".partial-", ".old-"):
-        for sibling in out_dir.parent.glob(f"{out_dir.name}{marker}*"):
-            pid = sibling.name.rsplit("-", 1)[-1]
-            if sibling.is_dir() and pid.isdigit() and not _pid_is_running(int(pid)):
-                shutil.rmtree(sibling, ignore_errors=True)
-
-
-def replace_folder(staging: Path, out_dir: Path) -> None:
-    """Move a finished `staging` folder to `out_dir`, retiring any old one only after the new
-    one is in place, so readers see the old folder or the new one, never a half."""
-    if out_dir.exists():
-        retired = out_dir.with_name(f"{out_dir.name}.old-{os.getpid()}")
-        os.replace(out_dir, retired)
-        os.replace(staging, out_dir)
-        shutil.rmtree(retired, ignore_errors=True)
-    else:
-        os.replace(staging, out_dir)
 
 
 def _write_shards(staging, samples, grid, condition_fields, samples_per_shard) -> dict:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.data.dataset import ConditionField, Sample, check_dataset_out, write_dataset
 from defonet.errors import ConfigError, DataError
 from defonet.geometry.grid import GridSpec
 from defonet.physics.beam import max_deflection_m as beam_max_deflection_m
@@ -459,9 +459,8 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
                      progress: bool = True) -> Path:
     """Simulate the dataset described by `dataset_cfg` into `out_dir` (atomically)."""
     cfg = _plain(dataset_cfg)
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not overwrite:
-        raise DataError(f"dataset folder already exists: {out_dir} (pass overwrite=true to replace)")
+    # Refused before the simulation, not after it (an existing folder, or one not ours).
+    out_dir = check_dataset_out(out_dir, overwrite)
     if int(n_jobs) == 0:
         raise ConfigError("n_jobs must be non-zero (-1 = all cores)")
     grid = grid_from_config(cfg)

@@ -13,7 +13,6 @@ import json
 import math
 import os
 import platform
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -21,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet.data.dataset import Dataset, replace_folder
+from defonet import outputs
+from defonet.data.dataset import Dataset
 from defonet.errors import ConfigError, DataError, one_line
 from defonet.evaluation import baselines, metrics, plots, scenarios
 
@@ -525,7 +525,9 @@ def evaluate_experiment(cfg) -> dict:
     ae_checkpoint = Path(str(ae_value)) if ae_value else None
     if ae_checkpoint is not None and ae_checkpoint.resolve() == checkpoint.resolve():
         ae_checkpoint = None  # evaluating the autoencoder run itself: no baseline of itself
-    out_dir = Path(str(_select(cfg, "evaluate.out_dir", f"reports/eval/{experiment}")))
+    # Refused before any work if the folder is not a report of ours.
+    out_dir = check_report_out(Path(str(_select(cfg, "evaluate.out_dir",
+                                                f"reports/eval/{experiment}"))))
     split = str(_select(cfg, "evaluate.split", "test"))
     clearance_m = float(_select(cfg, "evaluate.clearance_m", scenarios.CLEARANCE_M))
     if not clearance_m > 0:
@@ -574,14 +576,27 @@ def evaluate_experiment(cfg) -> dict:
     return json_safe(metrics_json)
 
 
+#: The output-marker kind of an evaluation report folder (defonet.outputs).
+REPORT_KIND = "evaluation-report"
+_REPORT_ENTRIES = {"metrics.json", "summary.md", "per_sample.json", "plots", outputs.MARKER}
+
+
+def is_report_folder(folder: Path) -> bool:
+    """A report written before output markers existed: exactly the files `evaluate` writes."""
+    names = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+    return {"metrics.json", "summary.md"} <= names <= _REPORT_ENTRIES
+
+
+def check_report_out(out_dir: Path) -> Path:
+    return outputs.check_replaceable(out_dir, REPORT_KIND, "evaluate.out_dir", is_report_folder)
+
+
 def write_report_folder(out_dir: Path, metrics_json: dict, result: Evaluation, grid,
                         history: dict | None = None) -> None:
-    """Write everything into `<out_dir>.partial-<pid>` and swap it into place."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.with_name(f"{out_dir.name}.partial-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
+    """Write everything into a marked staging sibling and swap it into place (only over a
+    report folder of ours: anything else at `out_dir` is refused, not replaced)."""
+    with outputs.staged_folder(out_dir, REPORT_KIND, "evaluate.out_dir",
+                               is_report_folder) as staging:
         (staging / "plots").mkdir(parents=True)
         written = ["plots/profiles.csv", "plots/profiles.png"]
         plots.write_profiles_csv(staging / "plots/profiles.csv", result.profiles,
@@ -600,10 +615,6 @@ def write_report_folder(out_dir: Path, metrics_json: dict, result: Evaluation, g
         plots.write_atomic(staging / "metrics.json", _json_bytes(metrics_json))
         plots.write_atomic(staging / "summary.md", experiment_markdown(
             json_safe(metrics_json)).encode())
-        replace_folder(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def _json_bytes(data) -> bytes:

@@ -30,6 +30,7 @@ from defonet.config import compose
 from defonet.errors import ConfigError, UserError, one_line
 from defonet.sweeps import tracking
 from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
+from defonet.tracking import redact_credentials
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +155,7 @@ def make_storage(spec: SweepSpec, attempts: int = 5):
                 time.sleep(0.5 * (attempt + 1))
                 continue
             raise ConfigError(
-                f"sweep.storage={tracking.redact_url(spec.storage)!r}: {one_line(exc)[:300]}"
+                f"sweep.storage={redact_credentials(spec.storage)!r}: {one_line(exc)[:300]}"
             ) from None
     raise AssertionError("unreachable")
 
@@ -287,7 +288,7 @@ def ensure_parent_run(spec: SweepSpec, study, created: bool, client, experiment_
         existing = study.user_attrs.get(PARENT_ATTR) or _await_parent(study)
         if existing and tracking.run_exists(client, existing):
             return existing
-    tags = {"optuna.storage": tracking.redact_url(spec.storage), "optuna.sampler": spec.sampler}
+    tags = {"optuna.storage": redact_credentials(spec.storage), "optuna.sampler": spec.sampler}
     run_id = tracking.create_parent_run(client, experiment_id, spec.study_name, tags, params)
     study.set_user_attr(PARENT_ATTR, run_id)
     return run_id
@@ -429,7 +430,9 @@ class _TrialContext:
             values = {p.name: p.suggest(trial, self.choices.get(p.name)) for p in self.spec.params}
             trial_dir = Path(self.spec.output_dir) / self.spec.study_name / f"trial_{trial.number:04d}"
             overrides = [self.spec.param(n).override_for(v) for n, v in values.items()]
-            overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}"]
+            # A trial's folder is the sweep's own: a rerun study may train into it afresh.
+            overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}",
+                                                    "overwrite=true"]
             trial.set_user_attr(OVERRIDES_ATTR, overrides)
             cfg = compose_train(self.spec, overrides)
             pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)

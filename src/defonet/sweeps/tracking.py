@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from urllib.parse import unquote, urlparse
+from urllib.parse import unquote
 
 from defonet.errors import one_line
 
@@ -138,14 +138,6 @@ def make_trial_run_tagger(trial, parent_run_id: str, study_name: str, tracking_u
                 return
 
     return TrialRunTagger()
-
-
-def redact_url(url: str) -> str:
-    """A storage URL without its password, for tags and logs."""
-    parsed = urlparse(url)
-    if parsed.password:
-        return url.replace(f":{parsed.password}@", ":***@")
-    return url
 
 
 def worker_identity() -> dict:

@@ -80,7 +80,7 @@ def _comsol_options(source):
 def import_dataset(cfg) -> dict:
     """Import the data `cfg` describes (keys: source.name, path, out, overwrite); returns a
     summary (out, counts per split, seconds)."""
-    from defonet.data.dataset import open_dataset
+    from defonet.data.dataset import check_dataset_out, open_dataset
 
     source = cfg.get("source")
     if source is None or source.get("name") not in SOURCES:
@@ -88,6 +88,7 @@ def import_dataset(cfg) -> dict:
     path = _required_path(cfg, "path", "path")
     out = _required_path(cfg, "out", "out")
     overwrite = bool(cfg.get("overwrite", False))
+    check_dataset_out(out, overwrite)  # before reading anything: refused up front
     start = time.perf_counter()
     if source.name == "tfrecord":
         from defonet.data.importers.physnet import import_physnet, resolve_tfrecord_inputs
