@@ -97,6 +97,9 @@ def test_an_evaluation_report_replaces_only_a_report(tmp_path):
     (old / "my_notes.md").write_text("mine\n")
     with pytest.raises(UserError):
         check_report_out(old)
+    # An empty folder (DVC empties an output's folder before rerunning its stage) is fine.
+    (tmp_path / "empty").mkdir()
+    assert check_report_out(tmp_path / "empty") == tmp_path / "empty"
 
 
 def test_evaluate_into_a_user_folder_exits_with_one_line_and_touches_nothing(tmp_path):

@@ -105,7 +105,8 @@ def check_replaceable(out_dir: str | Path, kind: str, setting: str,
     if out_dir.is_symlink() or (out_dir.exists() and not out_dir.is_dir()):
         raise UserError(f"{setting}={out_dir}: exists and is not a folder defonet wrote; "
                         f"refusing to replace it (choose another {setting})")
-    if out_dir.is_dir() and not is_ours(out_dir, kind, legacy):
+    # An empty folder holds nothing to lose (DVC, for one, empties an output's folder first).
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not is_ours(out_dir, kind, legacy):
         raise UserError(f"{setting}={out_dir}: the folder exists and was not written by defonet "
                         f"as a {kind} (no {MARKER}); refusing to replace it and what it holds "
                         f"(choose another {setting}, or remove the folder yourself)")
