@@ -16,6 +16,7 @@ regenerate it with
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -157,6 +158,10 @@ CASES: list[Case] = [
          r"manifest"),
     Case("shard carrying a pickled object", "dataset", "train",
          override(TRAIN_OK, "data.path={fx}/ds16_pickle"), r"shard-00000"),
+    Case("manifest shard path outside the dataset folder", "dataset", "train",
+         override(TRAIN_OK, "data.path={fx}/ds16_escape"), r"inside the dataset folder"),
+    Case("manifest not UTF-8", "dataset", "train",
+         override(TRAIN_OK, "data.path={fx}/ds16_latin1"), r"ds16_latin1.*UTF-8"),
     Case("dataset grid other than the model's", "dataset", "train",
          override(TRAIN_OK, "model.resolution=32"), r"16³.*32³|32³.*16³|resolution"),
     Case("checkpoint grid other than the dataset's", "dataset", "evaluate",
@@ -167,6 +172,16 @@ CASES: list[Case] = [
          ("dataset=tiny", "out={fx}/ds16"), r"ds16"),
     Case("import input missing", "dataset", "import_dataset",
          ("source=tfrecord", "path={fx}/nowhere.tfrecord", "out={cwd}/d"), r"nowhere"),
+    # -- outputs: a folder the user made is never replaced (docs/bad_inputs.md) -----------
+    Case("simulate overwrite=true into a folder that is not a dataset", "dataset", "simulate",
+         ("dataset=tiny", "out={fx}/depth", "overwrite=true"), r"depth.*not written by defonet"),
+    Case("import overwrite=true into a folder that is not a dataset", "dataset",
+         "import_dataset", ("source=tfrecord", "path={fx}/ds16", "out={fx}/depth",
+                            "overwrite=true"), r"depth.*not written by defonet"),
+    Case("evaluation report into a folder that is not a report", "dataset", "evaluate",
+         override(EVAL_OK, "evaluate.out_dir={fx}/depth"), r"evaluate\.out_dir=.*depth"),
+    Case("fresh training into a folder holding a trained model", "config", "train",
+         override(TRAIN_OK, "paths.model_dir={fx}/model16"), r"model16.*ckpt_path=last"),
     # -- depth input ----------------------------------------------------------------------
     Case("depth of integer dtype", "depth", "defonet", predict_with(depth="{fx}/depth_int.npy"),
          r"depth_int.*dtype|dtype.*depth_int"),
@@ -349,6 +364,16 @@ def build_fixtures(fx: Path) -> None:
 
     shutil.copytree(ds, fx / "ds16_pickle")
     _pickled_shard(fx / "ds16_pickle")
+    # A manifest whose shard path leaves the dataset folder, and one that is not UTF-8.
+    escape = fx / "ds16_escape"
+    shutil.copytree(ds, escape)
+    manifest = json.loads((escape / "manifest.json").read_text())
+    manifest["shards"][0]["file"] = "../ds16/shard-00000.npz"
+    (escape / "manifest.json").write_text(json.dumps(manifest))
+    latin = fx / "ds16_latin1"
+    shutil.copytree(ds, latin)
+    (latin / "manifest.json").write_bytes(
+        (latin / "manifest.json").read_bytes().replace(b'"train"', b'"tr\xe4in"', 1))
 
     scene, grid, camera = _bridge_grid_and_camera()
     ckpt = _tiny_checkpoint(fx / "ckpt16.pt", grid)
@@ -628,8 +653,31 @@ def render_doc(catalogue) -> str:
         lines.append(f"| {k} | {case.group} | {case.name} | {command} | {message} | "
                      f"{outcome.returncode} |")
     lines += ["", "Train cases also pass the small-model overrides "
-              f"`{' '.join(TINY_TRAIN)}`.", ""]
+              f"`{' '.join(TINY_TRAIN)}`.", "", *OUTPUT_SAFETY, ""]
     return "\n".join(lines)
+
+
+OUTPUT_SAFETY = [
+    "## Output safety",
+    "",
+    "One rule for every writer (`defonet.outputs`): a command replaces or deletes only a folder",
+    "it made. Dataset and report folders carry a marker file, `.defonet-output.json` (the",
+    "output's kind and writer); a folder without one is replaced only if it is empty or is",
+    "recognisably ours from before markers (a dataset manifest; exactly `evaluate`'s files).",
+    "Anything else is refused before any work, in one line naming the folder. Staging and",
+    "retired siblings are named `<out>.partial-<pid>-<token>` / `<out>.old-<pid>-<token>` and",
+    "are cleaned only when marked and their writer no longer runs. A fresh training refuses a",
+    "`paths.model_dir` that holds a `generator.pt` unless `ckpt_path=last` or `overwrite=true`.",
+    "Files are written to a temporary sibling and renamed, with 0666 minus the umask.",
+    "",
+    "Failures that are not the user's print one line too: a full disk or another OS error",
+    "names the file (`<program>: error: No space left on device: <file>`), anything else",
+    "`<program>: internal error: <type>: <message> — please report it (traceback in <log>)`,",
+    "with the traceback in `$DEFONET_LOG_DIR` (default `<temp dir>/defonet-logs`). Passwords in",
+    "tracking or storage URLs are redacted (`user:***@`) in MLflow params, tags and",
+    "`train_config.yaml`; MLflow telemetry (`MLFLOW_DISABLE_TELEMETRY`) and DVC analytics",
+    "(`.dvc/config`) are off by default.",
+]
 
 
 def test_catalogue_doc_is_current(catalogue):

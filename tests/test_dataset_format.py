@@ -131,3 +131,32 @@ def test_staging_left_by_a_killed_writer_is_cleared_but_a_live_one_is_kept(tmp_p
     assert not abandoned.exists()
     assert live.exists()
     assert len(Dataset(tmp_path / "ds")) == 5
+
+
+@pytest.mark.parametrize("spoil, culprit", [
+    (lambda m: m["shards"][0].update(file="../../outside.npz"), "inside the dataset folder"),
+    (lambda m: m["shards"][0].update(file="/etc/passwd"), "inside the dataset folder"),
+    (lambda m: m.pop("grid"), "'grid' is missing"),
+    (lambda m: m.update(samples={"not": "a list"}), "'samples' is missing or not a list"),
+    (lambda m: m["samples"][0].pop("shard"), "lacks one of"),
+    (lambda m: m["samples"][0].update(shard=7), "not one of the 3 shards"),
+    (lambda m: m["grid"].pop("pitch_m"), "grid or condition_fields is malformed"),
+])
+def test_a_malformed_manifest_is_one_line_naming_what_is_wrong(tmp_path, spoil, culprit):
+    write_dataset(tmp_path / "ds", make_samples(), GRID, FIELDS, samples_per_shard=2)
+    (tmp_path / "outside.npz").write_bytes(b"not yours to read")
+    path = tmp_path / "ds" / "manifest.json"
+    manifest = json.loads(path.read_text())
+    spoil(manifest)
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match=culprit) as info:
+        Dataset(tmp_path / "ds")
+    assert "\n" not in str(info.value)
+
+
+def test_a_manifest_that_is_not_utf8_is_one_line(tmp_path):
+    write_dataset(tmp_path / "ds", make_samples(), GRID, FIELDS)
+    path = tmp_path / "ds" / "manifest.json"
+    path.write_bytes(path.read_bytes().replace(b'"train"', b'"tr\xffin"', 1))
+    with pytest.raises(DataError, match="not valid UTF-8 JSON"):
+        Dataset(tmp_path / "ds")

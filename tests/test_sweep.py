@@ -200,3 +200,18 @@ def test_a_timeout_alone_bounds_the_sweep(stores):
     result = run_sweep(spec)
     # no new trial starts after the timeout: the first trial takes longer than 0.1 s
     assert result.ran_here == [0] and result.n_complete == 1
+
+
+def test_a_sweep_with_another_search_space_refuses_to_join_the_study(stores):
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=1))
+    run_sweep(spec)
+    # Same study name, but every trial would now train under another fixed override.
+    changed, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=2,
+                                                      train_overrides="['seed=7']"))
+    with pytest.raises(ConfigError, match="started with another train_overrides.*study_name"):
+        run_sweep(changed)
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    assert len(study.trials) == 1  # nothing joined
+    forced, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=2,
+                                                     train_overrides="['seed=7']", resume="force"))
+    assert run_sweep(forced).ran_here == [1]

@@ -286,3 +286,24 @@ def test_a_local_condition_encoding_with_untrained_nodes_warns(dataset):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         coarse.setup("fit")
+
+
+def test_a_resume_refuses_other_data_another_model_or_a_cut_checkpoint(dataset, tmp_path):
+    train(tiny_cfg(dataset, tmp_path, "logger=none", "trainer.max_epochs=1",
+                   "image_every_n_epochs=0"))
+    model_dir = tmp_path / "model"
+    exported = (model_dir / "generator.pt").read_bytes()
+    other = make_dataset(tmp_path / "other", n_train=4, n_val=2, seed=1)
+    with pytest.raises(UserError, match="trained on dataset .* data.path now holds"):
+        train(tiny_cfg(other, tmp_path, "logger=none", "trainer.max_epochs=2", "ckpt_path=last"))
+    with pytest.raises(UserError, match=r"model config differs .*model\.generator"):
+        train(tiny_cfg(dataset, tmp_path, "logger=none", "trainer.max_epochs=2", "ckpt_path=last",
+                       "model.generator.latent_dim=8"))
+    with pytest.raises(UserError, match=r"loss config differs .*loss\.beta"):
+        train(tiny_cfg(dataset, tmp_path, "logger=none", "trainer.max_epochs=2", "ckpt_path=last",
+                       "loss.beta=0.5"))
+    last = model_dir / "lightning" / "last.ckpt"
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    with pytest.raises(UserError, match="not a readable checkpoint"):
+        train(tiny_cfg(dataset, tmp_path, "logger=none", "trainer.max_epochs=2", "ckpt_path=last"))
+    assert (model_dir / "generator.pt").read_bytes() == exported  # nothing was overwritten

@@ -26,5 +26,7 @@ evaluate_fn: defonet.sweeps.testeval:evaluate_test_split
 heartbeat_interval_s: 30              # Optuna heartbeat: a dead worker's trial fails after
 grace_period_s: 120                   #   grace_period_s and is retried with the same params
 max_retry: 2
+resume: check                         # check: refuse to join a study whose search space or
+                                      #   trial config differs; force: join it anyway
 params: {}
 report: null

@@ -19,6 +19,7 @@ import json
 import math
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ from defonet import outputs
 from defonet.config import flatten, require
 from defonet.data.conditions import KINDS
 from defonet.data.datamodule import DefoDataModule
-from defonet.errors import ConfigError, UserError
+from defonet.errors import ConfigError, UserError, one_line
 from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
@@ -44,6 +45,9 @@ METRICS_FILE = "train_metrics.json"
 CONFIG_FILE = "train_config.yaml"
 LIGHTNING_DIR = "lightning"
 RUN_ID_FILE = "mlflow_run_id"
+#: What a resume must match: the dataset's hash and the config groups that shape the network.
+IDENTITY_FILE = "run_identity.json"
+IDENTITY_GROUPS = ("model", "loss", "condition")
 MONITOR_MODES = ("min", "max")
 
 
@@ -138,7 +142,48 @@ def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
     path = model_dir / LIGHTNING_DIR / "last.ckpt" if value == "last" else Path(str(value))
     if not path.is_file():
         raise UserError(f"ckpt_path={value}: no checkpoint at {path} to resume from")
+    # A Lightning checkpoint is a zip; one cut short (a full disk, a copy interrupted) has no
+    # central directory, or a member whose CRC fails.
+    try:
+        with zipfile.ZipFile(path) as archive:
+            broken = archive.testzip()
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise UserError(f"ckpt_path={value}: {path} is not a readable checkpoint "
+                        f"({one_line(exc)})") from None
+    if broken is not None:
+        raise UserError(f"ckpt_path={value}: {path} is corrupt (member {broken} fails its CRC)")
     return path
+
+
+def run_identity(cfg: DictConfig, dataset_hash: str) -> dict:
+    return {"dataset_hash": dataset_hash,
+            **{group: OmegaConf.to_container(cfg[group], resolve=True)
+               for group in IDENTITY_GROUPS if group in cfg}}
+
+
+def check_resume_identity(model_dir: Path, identity: dict) -> None:
+    """A resume continues the same training: refuse, in one line, a different dataset or a
+    different model, loss or condition config than the run it resumes was started with."""
+    path = model_dir / IDENTITY_FILE
+    try:
+        recorded = json.loads(path.read_text())
+    except FileNotFoundError:
+        return  # a model folder from before identities were recorded: nothing to compare
+    except (OSError, ValueError) as exc:
+        raise UserError(f"ckpt_path: {path} is unreadable ({one_line(exc)})") from None
+    if recorded.get("dataset_hash") != identity["dataset_hash"]:
+        raise UserError(
+            f"ckpt_path: the run in {model_dir} was trained on dataset "
+            f"{str(recorded.get('dataset_hash'))[:12]}, data.path now holds "
+            f"{identity['dataset_hash'][:12]}; resume on the same data, or train afresh "
+            f"(overwrite=true)")
+    for group in IDENTITY_GROUPS:
+        before, now = recorded.get(group) or {}, identity.get(group) or {}
+        if before != now:
+            changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+            raise UserError(f"ckpt_path: the {group} config differs from the run in {model_dir} "
+                            f"(changed: {', '.join(f'{group}.{k}' for k in changed)}); a resume "
+                            f"must continue the same training, or train afresh (overwrite=true)")
 
 
 def _check_fresh_start(cfg: DictConfig, model_dir: Path, resume: Path | None) -> None:
@@ -366,6 +411,9 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     datamodule = DefoDataModule.from_config(cfg, need_tsdf=bool(cfg.model.generator.tsdf_head))
     datamodule.setup("fit")
     dataset_hash = datamodule.dataset.hash
+    identity = run_identity(cfg, dataset_hash)
+    if resume is not None:
+        check_resume_identity(model_dir, identity)
     module = IcGAN(model_cfg, OmegaConf.to_container(cfg.loss, resolve=True),
                    OmegaConf.to_container(cfg.optim, resolve=True),
                    condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m)
@@ -397,6 +445,10 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
         _atomic_write_text(model_dir / RUN_ID_FILE, run_id + "\n")
     if trainer.is_global_zero:
         from defonet.tracking import redact_credentials
+
+        if resume is None:
+            _atomic_write_text(model_dir / IDENTITY_FILE,
+                               json.dumps(identity, indent=1, sort_keys=True) + "\n")
 
         _atomic_write_text(model_dir / CONFIG_FILE,
                            redact_credentials(OmegaConf.to_yaml(cfg, resolve=True)))

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet import outputs
-from defonet.errors import DataError
+from defonet.errors import DataError, UserError, one_line
 from defonet.geometry.grid import GridSpec
 
 FORMAT_VERSION = 1
@@ -234,6 +234,41 @@ def _shard_arrays(batch: list[Sample], fields, resolution: int) -> dict[str, np.
     return arrays
 
 
+_SAMPLE_KEYS = ("name", "split", "shard", "index", "condition")
+
+
+def _check_manifest(manifest: object, root: Path) -> None:
+    """The manifest's shape, checked before anything reads it: one line for what is wrong, and
+    no shard path that leaves the dataset folder."""
+    def bad(what: str) -> DataError:
+        return DataError(f"dataset {root}: manifest {what}")
+
+    if not isinstance(manifest, dict):
+        raise bad("is not a JSON object")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise DataError(f"dataset {root}: format_version {manifest.get('format_version')!r} "
+                        f"is not the supported {FORMAT_VERSION}")
+    for key, kind in (("grid", dict), ("condition_fields", list), ("samples", list),
+                      ("shards", list)):
+        if not isinstance(manifest.get(key), kind):
+            raise bad(f"key {key!r} is missing or not a {kind.__name__}")
+    for shard in manifest["shards"]:
+        name = shard.get("file") if isinstance(shard, dict) else None
+        if not (isinstance(name, str) and name and Path(name).name == name
+                and not name.startswith(".") and isinstance(shard.get("sha256"), str)):
+            raise bad(f"shard entry {shard!r} must name a file inside the dataset folder "
+                      f"(no path) with its sha256")
+    n_shards = len(manifest["shards"])
+    for sample in manifest["samples"]:
+        if not (isinstance(sample, dict) and all(k in sample for k in _SAMPLE_KEYS)):
+            raise bad(f"sample entry lacks one of {list(_SAMPLE_KEYS)}")
+        shard, index = sample["shard"], sample["index"]
+        if not (isinstance(shard, int) and 0 <= shard < n_shards and isinstance(index, int)
+                and index >= 0 and isinstance(sample["condition"], dict)):
+            raise bad(f"sample {sample.get('name')!r} points at shard {shard!r} / index "
+                      f"{index!r}, not one of the {n_shards} shards")
+
+
 class Dataset:
     """Read-only view of a dataset folder. Opening verifies the manifest and shard checksums."""
 
@@ -246,17 +281,19 @@ class Dataset:
             raise DataError(f"dataset {self.root} has no {MANIFEST} (not a dataset, or incomplete)")
         raw = manifest_path.read_bytes()
         try:
-            self.manifest = json.loads(raw)
-        except json.JSONDecodeError as exc:
-            raise DataError(f"dataset manifest {manifest_path} is not valid JSON: {exc}") from None
-        if self.manifest.get("format_version") != FORMAT_VERSION:
-            raise DataError(
-                f"dataset {self.root}: format_version {self.manifest.get('format_version')!r} "
-                f"is not the supported {FORMAT_VERSION}"
-            )
+            self.manifest = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(f"dataset manifest {manifest_path} is not valid UTF-8 JSON: "
+                            f"{exc}") from None
+        _check_manifest(self.manifest, self.root)
         self.hash = hashlib.sha256(raw).hexdigest()
-        self.grid = GridSpec.from_dict(self.manifest["grid"])
-        self.condition_fields = [ConditionField.from_dict(f) for f in self.manifest["condition_fields"]]
+        try:
+            self.grid = GridSpec.from_dict(self.manifest["grid"])
+            self.condition_fields = [ConditionField.from_dict(f)
+                                     for f in self.manifest["condition_fields"]]
+        except (KeyError, TypeError, ValueError, UserError) as exc:
+            raise DataError(f"dataset {self.root}: manifest grid or condition_fields is "
+                            f"malformed ({one_line(exc)})") from None
         self.samples_meta: list[dict] = self.manifest["samples"]
         self._cache: dict[int, dict[str, np.ndarray]] = {}
         if verify:

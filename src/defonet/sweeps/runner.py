@@ -15,7 +15,9 @@ and calls the same `train` function `src/train.py` uses.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import json
 import logging
 import math
 import os
@@ -202,17 +204,42 @@ def make_pruner(spec: SweepSpec):
     )
 
 
+SIGNATURE_ATTR = "defonet.signature"
+
+
+def study_signature(spec: SweepSpec) -> dict:
+    """What makes two sweeps the same study: the search space and what every trial composes."""
+    return {"params": [dataclasses.asdict(p) for p in spec.params],
+            "experiment": spec.experiment, "train_config": spec.train_config,
+            "train_overrides": list(spec.train_overrides), "metric": spec.metric,
+            "direction": spec.direction}
+
+
+def _check_signature(study, spec: SweepSpec) -> None:
+    recorded = study.user_attrs.get(SIGNATURE_ATTR)
+    wanted = json.loads(json.dumps(study_signature(spec)))  # as stored: tuples become lists
+    if recorded is None or recorded == wanted or spec.resume == "force":
+        return  # a study from before signatures, the same sweep, or joined on purpose
+    changed = sorted(k for k in set(recorded) | set(wanted) if recorded.get(k) != wanted.get(k))
+    raise ConfigError(
+        f"study {spec.study_name!r} was started with another {' and '.join(changed)}: its trials "
+        f"would not be comparable; use a new sweep.study_name, or sweep.resume=force to join it")
+
+
 def open_study(spec: SweepSpec, storage, sampler, pruner):
-    """(study, created_here). Exactly one of several racing workers creates the study."""
+    """(study, created_here). Exactly one of several racing workers creates the study; the
+    others join it only if it is the same sweep (`study_signature`)."""
     import optuna
 
     try:
         study = optuna.create_study(storage=storage, study_name=spec.study_name, sampler=sampler,
                                     pruner=pruner, direction=spec.direction, load_if_exists=False)
+        study.set_user_attr(SIGNATURE_ATTR, study_signature(spec))
         return study, True
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler,
                                   pruner=pruner)
+        _check_signature(study, spec)
     wanted = optuna.study.StudyDirection.MINIMIZE if spec.direction == "minimize" \
         else optuna.study.StudyDirection.MAXIMIZE
     if study.direction != wanted:
@@ -432,7 +459,7 @@ class _TrialContext:
             overrides = [self.spec.param(n).override_for(v) for n, v in values.items()]
             # A trial's folder is the sweep's own: a rerun study may train into it afresh.
             overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}",
-                                                    "overwrite=true"]
+                                                    "++overwrite=true"]
             trial.set_user_attr(OVERRIDES_ATTR, overrides)
             cfg = compose_train(self.spec, overrides)
             pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)

@@ -26,6 +26,9 @@ PRUNERS = ("median", "none")
 CRITIC_LAYERS = "critic_layers"
 
 
+RESUME_MODES = ("check", "force")
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One searched value. `name` is the Optuna parameter and, unless `override` says otherwise,
@@ -134,12 +137,17 @@ class SweepSpec:
     max_retry: int = 2
     train_fn: str = "defonet.training:train"
     evaluate_fn: str = "defonet.sweeps.testeval:evaluate_test_split"
+    #: check = refuse to join a study started with another search space or trial config;
+    #: force = join it anyway
+    resume: str = "check"
 
     def __post_init__(self) -> None:
         if not self.study_name or not str(self.study_name).strip():
             raise ConfigError("sweep.study_name must be a non-empty string")
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sweep.sampler={self.sampler!r} is not one of {list(SAMPLERS)}")
+        if self.resume not in RESUME_MODES:
+            raise ConfigError(f"sweep.resume={self.resume!r} is not one of {list(RESUME_MODES)}")
         if self.direction not in ("minimize", "maximize"):
             raise ConfigError(f"sweep.direction={self.direction!r} must be minimize or maximize")
         if self.n_trials is not None and int(self.n_trials) < 1:
@@ -197,7 +205,7 @@ _KNOWN_KEYS = {
     "name", "study_name", "storage", "experiment", "train_config", "train_conf_dir",
     "train_overrides", "params", "sampler", "seed", "n_trials", "timeout_s", "direction", "metric",
     "pruner", "output_dir", "test_metrics", "report", "tracking_uri", "mlflow_experiment",
-    "heartbeat_interval_s", "grace_period_s", "max_retry", "train_fn", "evaluate_fn",
+    "heartbeat_interval_s", "grace_period_s", "max_retry", "train_fn", "evaluate_fn", "resume",
 }
 
 
