@@ -173,10 +173,40 @@ def test_bf16_precision_stays_close_to_fp32(tmp_path, view):
     png, cam_yaml = view
     path = tiny_checkpoint(tmp_path / "generator.pt")
     kwargs = dict(material="plywood", payload_kg=5.0, load_position_m=0.3, roi=roi())
-    fp32 = Predictor.from_checkpoint(path).predict(png, cam_yaml, **kwargs)
+    fp32 = Predictor.from_checkpoint(path, precision="fp32").predict(png, cam_yaml, **kwargs)
     bf16 = Predictor.from_checkpoint(path, precision="bf16").predict(png, cam_yaml, **kwargs)
     # bf16 keeps 8 mantissa bits: the TSDF (|values| <= 3.3 voxels) moves by well under 0.1
     assert np.abs(bf16.output - fp32.output).max() < 0.1
     assert bf16.output.dtype == np.float32
     with pytest.raises(UserError, match="precision"):
         Predictor.from_checkpoint(path, precision="fp8")
+
+
+@pytest.mark.parametrize("native, chosen", [(False, "fp32"), (True, "bf16")])
+def test_auto_precision_is_bf16_only_where_the_cpu_has_native_bf16(monkeypatch, tmp_path,
+                                                                  capsys, native, chosen):
+    import defonet.predictor as predictor_module
+
+    monkeypatch.setattr(predictor_module, "native_bf16", lambda: native)
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    assert Predictor.from_checkpoint(path).precision == chosen  # the default is auto
+    assert Predictor.from_checkpoint(path, precision="fp32").precision == "fp32"
+    # An explicit bf16 is honoured; without native units it says, in one line, why it is slow.
+    assert Predictor.from_checkpoint(path, precision="bf16").precision == "bf16"
+    err = capsys.readouterr().err
+    if native:
+        assert err == ""
+    else:
+        assert err.count("\n") == 1 and "warning: bf16" in err and "emulated" in err
+
+
+def test_native_bf16_reads_the_cpu_capability(monkeypatch):
+    import torch
+
+    import defonet.predictor as predictor_module
+
+    for amx, avx512_bf16, expected in ((False, False, False), (True, False, True),
+                                       (False, True, True)):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
+        assert predictor_module.native_bf16() is expected

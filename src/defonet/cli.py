@@ -49,8 +49,9 @@ def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) ->
                      help="condition on one wheel's load (foam models) instead of the full weight")
     cmd.add_argument("--clearance-m", type=_finite, default=None,
                      help="robot ground clearance (default: Turtlebot 2, 0.015 m)")
-    cmd.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
-                     help="network precision on CPU (bf16: faster with AMX/AVX-512 bf16)")
+    cmd.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                     help="network precision on CPU (auto: bf16 where the CPU has native bf16 "
+                          "units, AMX or AVX512-BF16, else fp32)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--checkpoint", action="append", default=[], metavar="KIND=PATH",
                      help="a model for regions of KIND (bridge, foam) that carry a depth `view` "
                           "in the map; repeatable")
-    cmd.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    cmd.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto")
     cmd.add_argument("--png", type=Path, help="write a PNG of the map and the route")
     cmd.add_argument("--json", type=Path, help="write the route as JSON")
     cmd.set_defaults(handler=cmd_route)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -200,7 +201,29 @@ def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
     return float(sag[i, j]), float(grid.centres_m(0)[i]), float(grid.centres_m(1)[j])
 
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """Whether this CPU has bf16 matrix units (AMX tiles or AVX512-BF16). Elsewhere PyTorch
+    emulates bf16: on an AVX2-only EPYC the slim model took 268 ms in bf16 against 13.6 ms fp32."""
+    import torch
+
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+def resolve_precision(precision: str) -> str:
+    """`auto` → bf16 where the CPU has native bf16, else fp32. An explicit bf16 on a CPU
+    without it is honoured, with one warning line on stderr saying why it will be slow."""
+    if precision not in PRECISIONS:
+        raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if native_bf16() else "fp32"
+    if precision == "bf16" and not native_bf16():
+        print("defonet: warning: bf16 on a CPU without native bf16 (no AMX, no AVX512-BF16) is "
+              "emulated, ~20x slower than fp32 (268 vs 13.6 ms measured on an AVX2 CPU); "
+              "--precision auto picks fp32 here", file=sys.stderr)
+    return precision
 
 
 class Predictor:
@@ -208,24 +231,23 @@ class Predictor:
 
     `precision="bf16"` runs the network under CPU bfloat16 autocast in channels-last layout: on
     CPUs with AMX/AVX-512 bf16 it is several times faster (reports/benchmark.md) and moves the
-    TSDF by < 0.01 voxel.
+    TSDF by < 0.01 voxel; elsewhere it is emulated and far slower. The default `auto` picks it
+    only where the CPU has native bf16 (`resolve_precision`); `self.precision` is the choice.
     """
 
     def __init__(self, loaded, clearance_m: float = TURTLEBOT2_CLEARANCE_M,
-                 robot_mass_kg: float | None = None, precision: str = "fp32"):
-        if precision not in PRECISIONS:
-            raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+                 robot_mass_kg: float | None = None, precision: str = "auto"):
+        self.precision = resolve_precision(precision)
         self.loaded = loaded
         self.clearance_m = check_clearance_m(clearance_m)
         self.robot_mass_kg = robot_mass_kg
-        self.precision = precision
         self._fast_generator = None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, expect_model: str | None = None,
                         expect_grid: GridSpec | None = None,
                         clearance_m: float = TURTLEBOT2_CLEARANCE_M,
-                        precision: str = "fp32") -> Predictor:
+                        precision: str = "auto") -> Predictor:
         from defonet.models.checkpoint import load_generator
 
         path = Path(path)
