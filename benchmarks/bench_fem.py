@@ -146,6 +146,9 @@ def main() -> int:
                                                           0.2), max(1, args.reps // 2)),
         ]
         beams, foams, paths = beam_accuracy(), foam_accuracy(), wheel_path_timing()
+    from defonet import hardware
+
+    print(f"CPU: {hardware.describe_cpu()}\n")
     print("| dataset | unknowns | FEM first s (cpu) | FEM s (cpu) | voxelise s (cpu) | view s (cpu) "
           "| sample s (cpu) |")
     print("|---|---|---|---|---|---|---|")

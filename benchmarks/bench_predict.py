@@ -23,7 +23,6 @@ import argparse
 import io
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from defonet import hardware
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -510,7 +510,7 @@ def main() -> int:
     del paper
 
     results = {
-        "machine": f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)",
+        "machine": hardware.describe_cpu(),
         "torch": torch.__version__, "threads": args.threads, "load": load_at_start,
         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "compact": rows, "paper": [paper_row], "fem": bench_fem(3), "notes": notes,

@@ -223,7 +223,8 @@ def bench_ddp(model: str, resolution: int, batch: int, batches_per_run: int,
 def markdown(results: dict) -> str:
     env = results["environment"]
     lines = ["# Scale benchmark (`benchmarks/bench_scale.py`)", "",
-             f"{env['cpu_count']} CPUs, {env['platform']}, Python {env['python']}, "
+             f"{env.get('cpu', str(env['cpu_count']) + ' CPUs')}, {env['platform']}, "
+             f"Python {env['python']}, "
              f"torch {env['torch']}; load average at start {env['load_start']}, "
              f"at end {env['load_end']}; total {results['seconds']:.0f} s.", ""]
     lines += ["## Simulate time vs number of samples", "",
@@ -288,7 +289,10 @@ def main(argv=None) -> int:
     if args.worker is not None:
         return worker(args.worker)
     start = time.perf_counter()
-    results = {"environment": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
+    from defonet import hardware
+
+    results = {"environment": {"cpu_count": os.cpu_count(), "cpu": hardware.describe_cpu(),
+                               "platform": platform.platform(),
                                "python": platform.python_version(), "torch": torch.__version__,
                                "load_start": [round(v, 1) for v in os.getloadavg()]}}
     with tempfile.TemporaryDirectory(prefix="bench_scale-") as tmp:

@@ -185,9 +185,9 @@ def test_bf16_precision_stays_close_to_fp32(tmp_path, view):
 @pytest.mark.parametrize("native, chosen", [(False, "fp32"), (True, "bf16")])
 def test_auto_precision_is_bf16_only_where_the_cpu_has_native_bf16(monkeypatch, tmp_path,
                                                                   capsys, native, chosen):
-    import defonet.predictor as predictor_module
+    from defonet import hardware
 
-    monkeypatch.setattr(predictor_module, "native_bf16", lambda: native)
+    monkeypatch.setattr(hardware, "native_bf16", lambda: native)
     path = tiny_checkpoint(tmp_path / "generator.pt")
     assert Predictor.from_checkpoint(path).precision == chosen  # the default is auto
     assert Predictor.from_checkpoint(path, precision="fp32").precision == "fp32"
@@ -203,10 +203,12 @@ def test_auto_precision_is_bf16_only_where_the_cpu_has_native_bf16(monkeypatch, 
 def test_native_bf16_reads_the_cpu_capability(monkeypatch):
     import torch
 
-    import defonet.predictor as predictor_module
+    from defonet import hardware
 
     for amx, avx512_bf16, expected in ((False, False, False), (True, False, True),
                                        (False, True, True)):
         monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
         monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
-        assert predictor_module.native_bf16() is expected
+        assert hardware.native_bf16() is expected
+        assert ("native bf16: yes" in hardware.describe_cpu()) is expected
+        assert ("AMX" in hardware.cpu_capability()) is amx

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet import outputs
+from defonet import hardware, outputs
 from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
 from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess, check_clearance_m
@@ -204,22 +204,14 @@ def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
-def native_bf16() -> bool:
-    """Whether this CPU has bf16 matrix units (AMX tiles or AVX512-BF16). Elsewhere PyTorch
-    emulates bf16: on an AVX2-only EPYC the slim model took 268 ms in bf16 against 13.6 ms fp32."""
-    import torch
-
-    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
-
-
 def resolve_precision(precision: str) -> str:
     """`auto` → bf16 where the CPU has native bf16, else fp32. An explicit bf16 on a CPU
     without it is honoured, with one warning line on stderr saying why it will be slow."""
     if precision not in PRECISIONS:
         raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
     if precision == "auto":
-        return "bf16" if native_bf16() else "fp32"
-    if precision == "bf16" and not native_bf16():
+        return "bf16" if hardware.native_bf16() else "fp32"
+    if precision == "bf16" and not hardware.native_bf16():
         print("defonet: warning: bf16 on a CPU without native bf16 (no AMX, no AVX512-BF16) is "
               "emulated, ~20x slower than fp32 (268 vs 13.6 ms measured on an AVX2 CPU); "
               "--precision auto picks fp32 here", file=sys.stderr)

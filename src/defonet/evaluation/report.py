@@ -240,9 +240,12 @@ def margins_over_baselines(summaries: dict[str, dict], model: str = "gan") -> di
 def environment_info() -> dict:
     import torch
 
+    from defonet import hardware
+
     return {
         "platform": platform.platform(), "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
+        "cpu": hardware.describe_cpu(),
         "python": platform.python_version(), "torch": torch.__version__,
         "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
     }
