@@ -428,7 +428,7 @@ def experiment_markdown(metrics_json: dict) -> str:
         f"{metrics_json['n_samples']} samples, readout `{metrics_json['readout_kind']}`, "
         f"grid {metrics_json['grid']['resolution']}³ at {metrics_json['grid']['pitch_m'] * 100:.2f} "
         f"cm/voxel. Profile `{metrics_json.get('profile')}`; {env.get('platform')}, "
-        f"{env.get('cpu_count')} CPUs, torch {env.get('torch')}.", "",
+        f"{env.get('cpu') or str(env.get('cpu_count')) + ' CPUs'}, torch {env.get('torch')}.", "",
         f"- {metrics_json['binary_rule']}.", f"- {metrics_json['chamfer_rule']}.",
         "- Deflection errors are |predicted − FEM continuous max deflection|; `vs target` compares "
         "with the target grid's own readout; `target_grid` is that readout vs the FEM (the bound "
@@ -720,8 +720,9 @@ def summary_markdown(experiments: dict[str, dict], environment: dict | None = No
     lines = [
         "# Defo-Net reproduction: summary", "",
         f"Profile: `{profile or ', '.join(profiles) or 'unknown'}`. Hardware: "
-        f"{environment.get('platform')}, {environment.get('processor')}, "
-        f"{environment.get('cpu_count')} CPUs, GPU {environment.get('cuda') or 'none'}; "
+        f"{environment.get('platform')}, "
+        f"{environment.get('cpu') or str(environment.get('cpu_count')) + ' CPUs'}, "
+        f"GPU {environment.get('cuda') or 'none'}; "
         f"Python {environment.get('python')}, torch {environment.get('torch')}.", "",
         "Paper numbers are beside ours in every table (Table I in cm; §IV-C: 1 voxel / 2.2 cm "
         "at 0.9 m and 2 voxels / 4.4 cm at 1.2 m).", "",
