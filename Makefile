@@ -11,7 +11,7 @@ export MLFLOW_TRACKING_URI ?= sqlite:///mlflow.db
 export MLFLOW_DISABLE_TELEMETRY ?= true
 export DEFONET_ACCELERATOR ?= cpu
 
-.PHONY: install test lint repro ui clean bench
+.PHONY: install test lint repro ui clean bench fuzz
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ repro: $(STAMP)
 
 ui: $(STAMP)
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --host 127.0.0.1 --port 5000 --workers 1
+
+# The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 40).
+fuzz: $(STAMP)
+	DEFONET_FUZZ=long $(BIN)/python -m pytest -q -s tests/test_fuzz_inputs.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

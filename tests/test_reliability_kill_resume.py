@@ -265,7 +265,8 @@ def test_killed_sweep_with_real_training_fails_the_trial_and_finishes_the_study(
     killed = optuna.load_study(study_name="tiny", storage=storage).trials[0]
     assert killed.state == TrialState.RUNNING
 
-    spec, _ = sweep_from_overrides(overrides(1))
+    # The rerun trains 1 epoch instead of 500, another trial config: it must say so to join.
+    spec, _ = sweep_from_overrides([*overrides(1), "sweep.resume=force"])
     result = run_sweep(spec)
     trials = optuna.load_study(study_name="tiny", storage=storage).trials
     assert trials[0].state == TrialState.FAIL

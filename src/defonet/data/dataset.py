@@ -258,15 +258,22 @@ def _check_manifest(manifest: object, root: Path) -> None:
                 and not name.startswith(".") and isinstance(shard.get("sha256"), str)):
             raise bad(f"shard entry {shard!r} must name a file inside the dataset folder "
                       f"(no path) with its sha256")
-    n_shards = len(manifest["shards"])
+    counts = [shard.get("count") for shard in manifest["shards"]]
+    if not all(_is_count(c) for c in counts):
+        raise bad(f"shard counts {counts!r} must be whole numbers")
     for sample in manifest["samples"]:
         if not (isinstance(sample, dict) and all(k in sample for k in _SAMPLE_KEYS)):
             raise bad(f"sample entry lacks one of {list(_SAMPLE_KEYS)}")
         shard, index = sample["shard"], sample["index"]
-        if not (isinstance(shard, int) and 0 <= shard < n_shards and isinstance(index, int)
-                and index >= 0 and isinstance(sample["condition"], dict)):
-            raise bad(f"sample {sample.get('name')!r} points at shard {shard!r} / index "
-                      f"{index!r}, not one of the {n_shards} shards")
+        if not (_is_count(shard) and shard < len(counts) and _is_count(index)
+                and index < counts[shard] and isinstance(sample["condition"], dict)):
+            raise bad(f"sample {str(sample.get('name'))[:40]!r} points at shard {shard!r} row "
+                      f"{index!r}, which the shard list ({len(counts)} shards of {counts}) "
+                      f"does not hold")
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
 class Dataset:
@@ -320,8 +327,10 @@ class Dataset:
             try:
                 with np.load(path, allow_pickle=False) as archive:
                     self._cache[number] = {key: archive[key] for key in archive.files}
-            except (OSError, ValueError, zipfile.BadZipFile) as exc:
-                raise DataError(f"dataset {self.root}: shard {path.name} is unreadable: {exc}") from None
+            except Exception as exc:  # noqa: BLE001 - decoding untrusted bytes: zip, zlib,
+                # npy header and EOF errors all mean the same thing to the user
+                raise DataError(f"dataset {self.root}: shard {path.name} is unreadable: "
+                                f"{type(exc).__name__}: {one_line(exc)[:200]}") from None
         return self._cache[number]
 
     def indices(self, split: str | None = None) -> list[int]:
@@ -330,13 +339,27 @@ class Dataset:
     def condition_matrix(self, indices: Sequence[int] | None = None) -> np.ndarray:
         indices = range(len(self)) if indices is None else indices
         rows = []
-        for i in indices:
-            entry = self.samples_meta[i]
-            rows.append(self._shard(entry["shard"])["condition"][entry["index"]])
-        return np.asarray(rows, dtype=np.float32).reshape(len(rows), len(self.condition_fields))
+        try:
+            for i in indices:
+                entry = self.samples_meta[i]
+                rows.append(self._shard(entry["shard"])["condition"][entry["index"]])
+            return np.asarray(rows, dtype=np.float32).reshape(len(rows),
+                                                              len(self.condition_fields))
+        except (KeyError, IndexError, ValueError, TypeError) as exc:
+            raise self._mismatch(exc) from None
+
+    def _mismatch(self, exc: Exception) -> DataError:
+        return DataError(f"dataset {self.root}: a shard does not hold what the manifest says "
+                         f"({type(exc).__name__}: {one_line(exc)[:200]})")
 
     def arrays(self, index: int) -> dict[str, np.ndarray]:
         """The grids of one sample as float32/bool arrays of shape R³ (TSDFs when present)."""
+        try:
+            return self._arrays(index)
+        except (KeyError, IndexError, ValueError, TypeError) as exc:
+            raise self._mismatch(exc) from None
+
+    def _arrays(self, index: int) -> dict[str, np.ndarray]:
         entry = self.samples_meta[index]
         shard = self._shard(entry["shard"])
         row = entry["index"]

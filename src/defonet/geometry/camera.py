@@ -232,10 +232,14 @@ class PinholeCamera:
             fy = float(data.get("fy", fx))
             cx = float(data.get("cx", (width - 1) / 2.0))
             cy = float(data.get("cy", (height - 1) / 2.0))
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ConfigError(f"camera intrinsics are malformed: {exc}") from None
         if "world_from_camera" in data:
-            pose = np.asarray(data["world_from_camera"], dtype=float)
+            try:
+                pose = np.asarray(data["world_from_camera"], dtype=float)
+            except (TypeError, ValueError, OverflowError):
+                raise ConfigError("camera.world_from_camera must be a finite 4x4 matrix of "
+                                  "numbers") from None
         elif "position_m" in data and "target_m" in data:
             pose = look_at_world_from_camera(
                 _vector(data, "position_m"),
@@ -254,10 +258,10 @@ class PinholeCamera:
         if not path.is_file():
             raise UserError(f"camera file not found: {path}")
         try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
+            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
             raise UserError(
-                f"camera file {path} is not valid YAML: {str(exc).splitlines()[0]}"
+                f"camera file {path} is not valid UTF-8 YAML: {str(exc).splitlines()[0]}"
             ) from None
         if isinstance(data, dict) and isinstance(data.get("camera"), dict):
             data = data["camera"]

@@ -140,15 +140,26 @@ def load_depth_image(
     return np.where(valid, depth, np.nan).astype(np.float32)
 
 
+#: 16 Mpx: four times a 1080p depth frame. A header claiming more is refused before decoding.
+MAX_DEPTH_PIXELS = 4096 * 4096
+
+
 def _read_png_mm(path: Path) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
-        with Image.open(path) as image:
-            mode = image.mode
+        with Image.open(path) as image:  # reads the header only
+            mode, (width, height) = image.mode, image.size
+            if width * height > MAX_DEPTH_PIXELS:
+                raise UserError(f"depth image {path} claims {width}x{height} px, more than "
+                                f"{MAX_DEPTH_PIXELS:,} pixels: refusing to decode it")
             pixels = np.asarray(image)
-    except (UnidentifiedImageError, OSError) as exc:
-        raise UserError(f"depth image {path} is not a readable PNG: {exc}") from None
+    except UserError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - untrusted bytes: PIL
+        # raises OSError, SyntaxError ("broken PNG"), ValueError, zlib and struct errors
+        raise UserError(f"depth image {path} is not a readable PNG: {type(exc).__name__}: "
+                        f"{' '.join(str(exc).split())[:200]}") from None
     if mode.startswith("I;16") and pixels.ndim == 2:
         return pixels.astype(np.uint16)
     if mode == "I" and pixels.ndim == 2 and pixels.min() >= 0 and pixels.max() <= 65535:
@@ -161,8 +172,11 @@ def _read_png_mm(path: Path) -> np.ndarray:
 def _read_npy_m(path: Path) -> np.ndarray:
     try:
         depth = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise UserError(f"depth image {path} is not a readable .npy: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - decoding untrusted bytes: header, EOF, pickle
+        raise UserError(f"depth image {path} is not a readable .npy: "
+                        f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}") from None
+    if not isinstance(depth, np.ndarray):
+        raise UserError(f"depth image {path} is an .npz archive, not one .npy array")
     if depth.ndim != 2:
         raise UserError(f"depth image {path} must be 2-D (H, W), got shape {depth.shape}")
     if not np.issubdtype(depth.dtype, np.floating):

@@ -7,11 +7,15 @@ Axes: x along the span (or the first horizontal axis), y across, z up. Arrays ar
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from defonet.errors import UserError
+
+#: Beyond this a grid's float arrays pass half a gigabyte each: a typo, not a grid.
+MAX_RESOLUTION = 512
 
 
 @dataclass(frozen=True)
@@ -21,15 +25,23 @@ class GridSpec:
     pitch_m: float
 
     def __post_init__(self) -> None:
-        if int(self.resolution) != self.resolution or self.resolution < 2:
-            raise UserError(f"grid.resolution must be an integer >= 2, got {self.resolution!r}")
-        if not self.pitch_m > 0:
+        try:
+            resolution = int(self.resolution)
+            pitch_m = float(self.pitch_m)
+            origin_m = tuple(float(v) for v in self.origin_m)
+        except (TypeError, ValueError, OverflowError):
+            raise UserError(f"grid must be numbers: resolution {self.resolution!r}, pitch_m "
+                            f"{self.pitch_m!r}, origin_m {self.origin_m!r}") from None
+        if resolution != self.resolution or not 2 <= resolution <= MAX_RESOLUTION:
+            raise UserError(f"grid.resolution must be an integer in [2, {MAX_RESOLUTION}], "
+                            f"got {self.resolution!r}")
+        if not (pitch_m > 0 and math.isfinite(pitch_m)):
             raise UserError(f"grid.pitch_m must be positive, got {self.pitch_m!r}")
-        if len(self.origin_m) != 3:
-            raise UserError(f"grid.origin_m must have 3 values, got {self.origin_m!r}")
-        object.__setattr__(self, "resolution", int(self.resolution))
-        object.__setattr__(self, "origin_m", tuple(float(v) for v in self.origin_m))
-        object.__setattr__(self, "pitch_m", float(self.pitch_m))
+        if len(origin_m) != 3 or not all(math.isfinite(v) for v in origin_m):
+            raise UserError(f"grid.origin_m must be 3 finite values, got {self.origin_m!r}")
+        object.__setattr__(self, "resolution", resolution)
+        object.__setattr__(self, "origin_m", origin_m)
+        object.__setattr__(self, "pitch_m", pitch_m)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -67,7 +79,7 @@ class GridSpec:
     def from_dict(cls, data: dict) -> GridSpec:
         try:
             return cls(int(data["resolution"]), tuple(data["origin_m"]), float(data["pitch_m"]))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise UserError(f"grid spec is malformed: {exc!r}") from None
 
     @classmethod

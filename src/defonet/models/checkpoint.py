@@ -184,6 +184,17 @@ def load_generator(
     """Load `generator.pt`; refuse another model name or grid with a one-line `UserError`."""
     path = Path(path)
     payload = _read(path)
+    try:
+        return _build(path, payload, expect_model, expect_grid)
+    except UserError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+        raise UserError(f"checkpoint {path} has a malformed header ({type(exc).__name__}: "
+                        f"{one_line(exc)[:160]})") from None
+
+
+def _build(path: Path, payload: dict, expect_model: str | None,
+           expect_grid: GridSpec | None) -> LoadedGenerator:
     meta = payload["meta"]
     grid = GridSpec.from_dict(meta["grid"])
     model_cfg = meta["model_cfg"]

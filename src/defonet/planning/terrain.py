@@ -109,10 +109,14 @@ class TerrainMap:
         raise UserError(f"map has no region named {name!r}; it has {[r.name for r in self.regions]}")
 
 
+#: A 2 km square at 1 m cells, or a 20 m room at 1 cm: beyond this a map is a typo, not a map.
+MAX_MAP_CELLS = 4_000_000
+
+
 def _pair(value, what: str) -> tuple[float, float]:
     try:
         pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise UserError(f"map: {what} must be two numbers, got {value!r}") from None
     if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
         raise UserError(f"map: {what} must be two finite numbers, got {value!r}")
@@ -122,7 +126,7 @@ def _pair(value, what: str) -> tuple[float, float]:
 def _positive(value, what: str) -> float:
     try:
         number = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise UserError(f"map: {what} must be a number, got {value!r}") from None
     if not (math.isfinite(number) and number > 0):
         raise UserError(f"map: {what} must be positive, got {value!r}")
@@ -137,10 +141,10 @@ def region_from_dict(data: dict, number: int) -> Region:
         raise UserError(f"map: regions[{number}] must be a mapping, got {data!r}")
     name = str(data.get("name", f"region{number}"))
     kind = data.get("kind")
-    if kind not in REGION_KINDS:
+    if not isinstance(kind, str) or kind not in REGION_KINDS:
         raise UserError(f"map: region {name!r} has kind {kind!r}; expected one of {REGION_KINDS}")
     box = data.get("box_m")
-    if box is None or len(box) != 4:
+    if not isinstance(box, (list, tuple)) or len(box) != 4:
         raise UserError(f"map: region {name!r} needs box_m: [x0, y0, x1, y1], got {box!r}")
     lower = _pair(box[:2], f"region {name!r} box_m")
     upper = _pair(box[2:], f"region {name!r} box_m")
@@ -186,10 +190,17 @@ def terrain_from_dict(data: dict) -> TerrainMap:
             raise UserError(f"map: missing key {key!r}")
     cell_m = _positive(data["cell_m"], "cell_m")
     size = _pair(data["size_m"], "size_m")
-    shape = (int(round(size[0] / cell_m)), int(round(size[1] / cell_m)))
+    cells = (size[0] / cell_m, size[1] / cell_m)
+    if not (math.isfinite(cells[0] * cells[1]) and cells[0] * cells[1] <= MAX_MAP_CELLS):
+        raise UserError(f"map: size_m {list(size)} at cell_m {cell_m} is more than "
+                        f"{MAX_MAP_CELLS:,} cells (a typo in size_m or cell_m?)")
+    shape = (int(round(cells[0])), int(round(cells[1])))
     if min(shape) < 1:
         raise UserError(f"map: size_m {list(size)} is smaller than one {cell_m} m cell")
-    regions = tuple(region_from_dict(r, n) for n, r in enumerate(data.get("regions") or []))
+    listed = data.get("regions") or []
+    if not isinstance(listed, list):
+        raise UserError(f"map: regions must be a list of mappings, got {type(listed).__name__}")
+    regions = tuple(region_from_dict(r, n) for n, r in enumerate(listed))
     names = [r.name for r in regions]
     if len(set(names)) != len(names):
         raise UserError(f"map: region names must be unique, got {names}")
@@ -213,7 +224,8 @@ def load_terrain(path: str | Path) -> TerrainMap:
     if not path.is_file():
         raise UserError(f"map file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise UserError(f"map file {path} is not valid YAML: {' '.join(str(exc).split())}") from None
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise UserError(f"map file {path} is not valid UTF-8 YAML: "
+                        f"{' '.join(str(exc).split())[:300]}") from None
     return terrain_from_dict(data)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -180,11 +181,26 @@ def read_comsol_export(path: str | Path, options: ComsolOptions | None = None) -
 
 
 def _rows_from_csv(path: Path) -> list[dict]:
-    with open(path, newline="", encoding="utf-8") as handle:
-        reader = csv.DictReader(handle)
-        if not reader.fieldnames:
-            raise DataError(f"{path}: the conditions CSV has no header row")
-        return [{k.strip(): (v or "").strip() for k, v in row.items()} for row in reader]
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            if not reader.fieldnames:
+                raise DataError(f"{path}: the conditions CSV has no header row")
+            header = [name.strip() for name in reader.fieldnames]
+            if any(not name for name in header) or len(set(header)) != len(header):
+                raise DataError(f"{path}: the header {header} has a blank or repeated column")
+            rows = []
+            for number, row in enumerate(reader, start=2):
+                # csv puts cells beyond the header under the key None, missing ones as None
+                if None in row:
+                    raise DataError(f"{path}: line {number} has more cells than the header")
+                blank = [k for k, v in row.items() if v is None or not v.strip()]
+                if blank:
+                    raise DataError(f"{path}: line {number} has no value for {blank[0]!r}")
+                rows.append({k.strip(): v.strip() for k, v in row.items()})
+            return rows
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise DataError(f"{path}: not a UTF-8 CSV ({' '.join(str(exc).split())[:200]})") from None
 
 
 def _rows_from_yaml(path: Path) -> tuple[list[dict], dict[str, dict]]:
@@ -211,7 +227,7 @@ def _is_number(value) -> bool:
         return False
     try:
         float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return False
     return True
 
@@ -241,9 +257,16 @@ def read_conditions(path: str | Path) -> tuple[list[dict], list[ConditionField]]
     for name in names:
         spec = declared.get(name, {})
         column = [row[name] for row in rows]
-        kind = spec.get("kind") or ("continuous" if all(map(_is_number, column)) else "categorical")
+        numbers = [_is_number(v) for v in column]
+        kind = spec.get("kind")
+        if not kind and any(numbers) and not all(numbers):
+            # A typo in a numeric column ("1O") must not turn it into categories silently.
+            odd = column[numbers.index(False)]
+            raise DataError(f"{path}: field {name!r} mixes numbers and text ({odd!r}); fix the "
+                            f"value, or declare the field's kind in a YAML conditions file")
+        kind = kind or ("continuous" if all(numbers) else "categorical")
         if kind == "continuous":
-            bad = [v for v in column if not _is_number(v)]
+            bad = [v for v in column if not _is_number(v) or not math.isfinite(float(v))]
             if bad:
                 raise DataError(f"{path}: field {name!r} is continuous but holds {bad[0]!r}")
             fields.append(ConditionField(name, "continuous", str(spec.get("unit", ""))))
