@@ -36,7 +36,7 @@ repro: $(STAMP)
 ui: $(STAMP)
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --host 127.0.0.1 --port 5000 --workers 1
 
-# The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 40).
+# The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 25).
 fuzz: $(STAMP)
 	DEFONET_FUZZ=long $(BIN)/python -m pytest -q -s tests/test_fuzz_inputs.py
 

@@ -139,7 +139,7 @@ def test_staging_left_by_a_killed_writer_is_cleared_but_a_live_one_is_kept(tmp_p
     (lambda m: m.pop("grid"), "'grid' is missing"),
     (lambda m: m.update(samples={"not": "a list"}), "'samples' is missing or not a list"),
     (lambda m: m["samples"][0].pop("shard"), "lacks one of"),
-    (lambda m: m["samples"][0].update(shard=7), "not one of the 3 shards"),
+    (lambda m: m["samples"][0].update(shard=7), r"shard list \(3 shards"),
     (lambda m: m["grid"].pop("pitch_m"), "grid or condition_fields is malformed"),
 ])
 def test_a_malformed_manifest_is_one_line_naming_what_is_wrong(tmp_path, spoil, culprit):

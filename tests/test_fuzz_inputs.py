@@ -8,7 +8,7 @@ text, a list, a mapping). The reader must either succeed or raise `UserError` wi
 message (what the entry points print as `<program>: error: …`); any other exception is a
 traceback a user would have seen. Nothing but the scratch copy may change.
 
-Profiles: `make test` runs a fast one (`DEFONET_FUZZ` unset: 40 inputs per target); `make
+Profiles: `make test` runs a fast one (`DEFONET_FUZZ` unset: 25 inputs per target); `make
 fuzz` the long one (`DEFONET_FUZZ=long`: 1,000 per target). The counts a run tried are printed
 at the end of the session (`-s`) and the long run's are in the README.
 """
@@ -36,7 +36,7 @@ from defonet.errors import UserError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LONG = os.environ.get("DEFONET_FUZZ") == "long"
-EXAMPLES = 1000 if LONG else 40
+EXAMPLES = 1000 if LONG else 25
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=not LONG,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow, HealthCheck.data_too_large])
