@@ -19,7 +19,6 @@ import copy
 import hashlib
 import io
 import json
-import math
 import os
 import shutil
 from pathlib import Path
@@ -129,9 +128,7 @@ def read_or_refuse(target: str, read) -> None:
     try:
         read()
     except UserError as exc:
-        assert "\n" not in " ".join(str(exc).split()), exc
-    except RecursionError:  # pragma: no cover - would be a finding
-        raise
+        assert "\n" not in str(exc), exc
 
 
 # -- seeds ----------------------------------------------------------------------------------
@@ -164,11 +161,6 @@ def _comsol_seed(root: Path) -> dict:
     conditions = write_csv(root / "conditions.csv", [{"force_n": 10.0, "material": "plywood"},
                                                      {"force_n": 20.0, "material": "plywood"}])
     return {"export": export, "conditions": conditions}
-
-
-@pytest.fixture
-def scratch(tmp_path):
-    return tmp_path
 
 
 def _write(folder: Path, name: str, data: bytes) -> Path:
@@ -218,23 +210,23 @@ def test_fuzz_dataset_shard(seeds, tmp_path_factory, data):
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_camera_yaml(seeds, scratch, data):
+def test_fuzz_camera_yaml(seeds, tmp_path, data):
     from defonet.geometry.camera import PinholeCamera
 
     original = (seeds["root"] / "camera.yaml").read_bytes()
-    path = _write(scratch, "camera.yaml", data.draw(mutated_document(original, yaml.safe_load,
+    path = _write(tmp_path, "camera.yaml", data.draw(mutated_document(original, yaml.safe_load,
                                                                      _dump_yaml)))
     read_or_refuse("camera YAML", lambda: PinholeCamera.from_yaml(path))
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_terrain_map(seeds, scratch, data):
+def test_fuzz_terrain_map(seeds, tmp_path, data):
     from defonet.planning.route import plan_route
     from defonet.planning.terrain import load_terrain
 
     original = (ROOT / "conf" / "maps" / "paper_route.yaml").read_bytes()
-    path = _write(scratch, "map.yaml", data.draw(mutated_document(original, yaml.safe_load,
+    path = _write(tmp_path, "map.yaml", data.draw(mutated_document(original, yaml.safe_load,
                                                                   _dump_yaml)))
 
     def read():
@@ -246,7 +238,7 @@ def test_fuzz_terrain_map(seeds, scratch, data):
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_depth_npy(seeds, scratch, data):
+def test_fuzz_depth_npy(seeds, tmp_path, data):
     from defonet.geometry.depth import load_depth_image
 
     original = (seeds["root"] / "depth.npy").read_bytes()
@@ -259,42 +251,42 @@ def test_fuzz_depth_npy(seeds, scratch, data):
         array = np.zeros(shape, dtype=dtype if dtype != "O" else object)
         np.save(buffer, array, allow_pickle=True)
         mutated = buffer.getvalue()
-    path = _write(scratch, "depth.npy", mutated)
+    path = _write(tmp_path, "depth.npy", mutated)
     read_or_refuse("depth .npy", lambda: load_depth_image(path, seeds["camera"]))
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_depth_png(seeds, scratch, data):
+def test_fuzz_depth_png(seeds, tmp_path, data):
     from defonet.geometry.depth import load_depth_image
 
     original = (seeds["root"] / "depth.png").read_bytes()
-    path = _write(scratch, "depth.png", data.draw(mutated_bytes(original)))
+    path = _write(tmp_path, "depth.png", data.draw(mutated_bytes(original)))
     read_or_refuse("depth .png", lambda: load_depth_image(path, seeds["camera"]))
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_checkpoint(seeds, scratch, data):
+def test_fuzz_checkpoint(seeds, tmp_path, data):
     from defonet.models.checkpoint import load_generator
 
     original = seeds["checkpoint"].read_bytes()
-    path = _write(scratch, "generator.pt", data.draw(mutated_bytes(original)))
+    path = _write(tmp_path, "generator.pt", data.draw(mutated_bytes(original)))
     read_or_refuse("checkpoint", lambda: load_generator(path))
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_comsol_export(seeds, scratch, data):
+def test_fuzz_comsol_export(seeds, tmp_path, data):
     from defonet.data.importers.comsol import read_comsol_export
 
-    path = _write(scratch, "export.txt", data.draw(mutated_bytes(seeds["export"].read_bytes())))
+    path = _write(tmp_path, "export.txt", data.draw(mutated_bytes(seeds["export"].read_bytes())))
     read_or_refuse("COMSOL export", lambda: read_comsol_export(path))
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_comsol_conditions(seeds, scratch, data):
+def test_fuzz_comsol_conditions(seeds, tmp_path, data):
     from defonet.data.importers.comsol import read_conditions
 
     original = seeds["conditions"].read_bytes()
@@ -306,7 +298,7 @@ def test_fuzz_comsol_conditions(seeds, scratch, data):
         rows = data.draw(st.lists(st.lists(cells, min_size=1, max_size=4), min_size=1,
                                   max_size=4))
         mutated = ("force_n,material\n" + "\n".join(",".join(r) for r in rows)).encode()
-    path = _write(scratch, "conditions.csv", mutated)
+    path = _write(tmp_path, "conditions.csv", mutated)
     read_or_refuse("COMSOL conditions CSV", lambda: read_conditions(path))
 
 
@@ -320,7 +312,6 @@ def test_fuzz_campaign_tried_every_target():
     total = sum(TRIED.values())
     print(f"\nfuzz campaign ({'long' if LONG else 'fast'}): {total} mutated inputs, "
           + ", ".join(f"{k} {v}" for k, v in sorted(TRIED.items())))
-    assert math.isfinite(total)
 
 
 # -- what the campaign found, pinned as plain cases -----------------------------------------
