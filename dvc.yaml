@@ -49,7 +49,7 @@ stages:
     foreach: ${experiments}
     do:
       cmd: >-
-        python src/train.py +experiment=${item.experiment} +profile=${profile}
+        python src/train.py +experiment=${item.experiment} profile=${profile}
         experiment_name=${key} loss=${item.loss} seed=${seed}
         trainer.max_epochs=${item.max_epochs} ${item.overrides}
       deps:
@@ -80,8 +80,8 @@ stages:
     foreach: ${evaluations}
     do:
       cmd: >-
-        python src/evaluate.py +experiment=${key} +profile=${profile}
-        evaluate.profile=${profile} ${item.overrides}
+        python src/evaluate.py +experiment=${key} profile=${profile}
+        ${item.overrides}
       deps:
         - src/evaluate.py
         - src/defonet/evaluation

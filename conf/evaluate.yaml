@@ -18,8 +18,8 @@ evaluate:
   batch_size: 8
   profile_cases: 12
   render_cases: 3
-  # The profile name the report states (dvc passes evaluate.profile=${profile}); null states the
-  # model and accelerator instead.
-  profile: ${oc.env:DEFONET_PROFILE,null}
+  # The profile name the report states: the composed profile's, unless $DEFONET_PROFILE names
+  # another (a custom tree); null states the model and accelerator instead.
+  profile: ${oc.env:DEFONET_PROFILE,${profile_name}}
   # The training run's store (null with logger=none: then $MLFLOW_TRACKING_URI or sqlite:///mlflow.db).
   tracking_uri: ${logger.tracking_uri}

@@ -1,15 +1,19 @@
 # Train the IcGAN (Defo-Net). Usage: python src/train.py +experiment=bridge|foam|generalisation
-# Any group option or value composes on top, e.g. `model=paper trainer=gpu loss.beta=1`.
+# Any group option or value composes on top, e.g. `profile=gpu`, `model=compact`, `loss.beta=1`;
+# `--help` lists the groups, `--cfg job` prints the composed config, `-m seed=0,1,2` runs each.
+# `profile` picks the hardware profile (cpu: the slim model, batch 2 — what `make repro` trains;
+# gpu: the paper-size model), so a hand run and the pipeline train the same model.
 # The condition encoding defaults to `hat` (conf/condition/hat.yaml says why); the paper's is
 # `condition=binary`, the authors' code's `condition=continuous`.
 defaults:
   - data: default
-  - model: compact
+  - model: slim
   - loss: icgan
   - condition: hat
   - optim: adam
   - trainer: cpu
   - logger: mlflow
+  - profile: cpu
   - _self_
 
 # Names the run and its model folder; an experiment sets it (`experiment_name=bridge_ae` for a

@@ -24,7 +24,7 @@ def test_every_experiment_composes_and_validates(experiment):
     assert cfg.experiment_name == experiment
     assert cfg.paths.model_dir == f"models/{experiment}"
     assert cfg.logger.experiment_name == f"defonet-{experiment}"
-    assert cfg.model.name == "compact" and cfg.trainer.accelerator == "cpu"
+    assert cfg.model.name == "slim" and cfg.trainer.accelerator == "cpu"  # profile=cpu
     assert cfg.data.path.endswith(experiment)
 
 
@@ -48,8 +48,8 @@ def test_paper_model_is_the_faithful_size():
 
 
 def test_slim_model_is_compact_at_half_the_channels_and_the_cpu_default():
-    slim = compose("train", ["+profile=cpu"]).model
-    compact = compose("train", ["+profile=cpu", "model=compact"]).model
+    slim = compose("train", ["profile=cpu"]).model
+    compact = compose("train", ["profile=cpu", "model=compact"]).model
     assert slim.name == "slim" and compact.name == "compact"
     assert list(slim.generator.channels) == [c // 2 for c in compact.generator.channels]
     others = {k: v for k, v in compact.generator.items() if k != "channels"}
@@ -61,7 +61,23 @@ def test_paper_defaults_for_losses_and_optimiser():
     assert (cfg.loss.alpha, cfg.loss.beta, cfg.loss.gp_lambda) == (0.85, 0.95, 10.0)
     assert (cfg.optim.lr_initial, cfg.optim.lr, cfg.optim.beta1) == (5e-4, 1e-4, 0.5)
     assert cfg.model.critic.condition_layer == 1  # the paper's "second layer"
-    assert cfg.data.batch_size == 8
+    assert compose("train", ["profile=gpu"]).data.batch_size == 8  # the paper's batch
+
+
+def test_a_hand_run_trains_what_the_pipeline_trains():
+    """`python src/train.py +experiment=X` composes the profile the pipeline passes
+    (params.yaml `profile`), so the README's default model is the one a user gets by hand."""
+    import yaml
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for experiment in ("bridge", "foam", "generalisation"):
+        by_hand = compose("train", [f"+experiment={experiment}"])
+        pipeline = compose("train", [f"+experiment={experiment}", f"profile={params['profile']}"])
+        assert by_hand == pipeline
+        assert by_hand.model.name == "slim" and by_hand.data.batch_size == 2
+        assert by_hand.trainer.accelerator == "cpu"
+    gpu = compose("train", ["+experiment=bridge", "profile=gpu"])
+    assert gpu.model.name == "paper" and gpu.trainer.accelerator != "cpu"
 
 
 def test_autoencoder_baseline_keeps_scenario_and_has_its_own_folder():

@@ -251,10 +251,12 @@ def test_evaluate_config_reads_what_training_wrote(monkeypatch):
     assert evaluate.evaluate.autoencoder_checkpoint == "models/bridge_ae/generator.pt"
     assert evaluate.evaluate.out_dir == "reports/eval/bridge"
     # A profile composes into evaluation exactly as into training (same model to load).
-    gpu = compose("evaluate", ["+experiment=bridge", "+profile=gpu", "evaluate.profile=gpu"])
-    assert gpu.model == compose("train", ["+experiment=bridge", "+profile=gpu"]).model
+    gpu = compose("evaluate", ["+experiment=bridge", "profile=gpu"])
+    assert gpu.model == compose("train", ["+experiment=bridge", "profile=gpu"]).model
     assert report._profile_name(gpu, None) == "gpu"
-    assert "unstated" in report._profile_name(evaluate, None)
+    assert report._profile_name(evaluate, None) == "cpu"  # the default profile states itself
+    custom = compose("evaluate", ["+experiment=bridge", "evaluate.profile=null"])
+    assert "unstated" in report._profile_name(custom, None)
 
 
 def test_entry_script_reports_a_missing_dataset_in_one_line(tmp_path):

@@ -1,6 +1,6 @@
 # @package _global_
 # Paper scenario: foam. python src/train.py +experiment=foam
-# CPU budget (docs/architecture.md): slim model (+profile=cpu), the fast optimiser schedule and a
+# CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a
 # 6-minute wall-clock cap (the other experiments: 5). The foam IcGAN's validation error breaks
 # through only after ~5 epochs of ~45 s on a 2-core Xeon without AMX (it learns the dent before
 # the far field), so a minute more keeps the break-through inside the cap. The cap usually

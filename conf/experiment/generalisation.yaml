@@ -1,6 +1,6 @@
 # @package _global_
 # Paper scenario: generalisation. python src/train.py +experiment=generalisation
-# CPU budget (docs/architecture.md): slim model (+profile=cpu), the fast optimiser schedule and a 5-minute wall-clock
+# CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a 5-minute wall-clock
 # cap per training, so `make repro` (six trainings) fits 40 minutes on 2 cores. The cap usually
 # ends the run before max_epochs, and a capped run is not bit-reproducible (its log says so).
 # The condition is `continuous` here, not the default `hat`: the test lengths (0.9, 1.2 m) are

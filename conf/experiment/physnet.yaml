@@ -9,12 +9,12 @@
 # The files hold binary occupancy only, so the task is shape: the occupancy head alone (a TSDF
 # derived from binary voxels has its surface on voxel faces), the exported generator picked by
 # val/iou, the fast optimiser schedule and a 25-minute cap. Measured on 2 CPU cores with
-# `+profile=cpu` (batch 2, decoder conditioning): slim model test IoU 0.970 (no deformation
+# `profile=cpu` (batch 2, decoder conditioning): slim model test IoU 0.970 (no deformation
 # 0.762; best val 0.964 at epoch 31 of 33); compact (`model=compact`) 0.959 (23 epochs); a
 # 10-minute cap stopped compact at 0.920, still rising; the first run (TSDF head, paper
 # schedule, batch 8, picked by deflection error) reached 0.570.
-#   python src/train.py +experiment=physnet +profile=cpu
-#   python src/evaluate.py +experiment=physnet +profile=cpu
+#   python src/train.py +experiment=physnet profile=cpu
+#   python src/evaluate.py +experiment=physnet profile=cpu
 defaults:
   - override /condition: continuous
   - override /optim: fast

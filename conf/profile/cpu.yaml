@@ -12,3 +12,6 @@ defaults:
 # (bridge, 6 min: batch 2 reached val error 0.30 voxel where batch 8 stopped at 0.43).
 data:
   batch_size: 2
+
+# Stated in evaluation reports and logged with the run's parameters.
+profile_name: cpu

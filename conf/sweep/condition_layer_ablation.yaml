@@ -14,8 +14,8 @@ pruner:
   kind: none
 test_metrics: true                    # evaluate each trial's generator.pt on the test split
 # The CPU profile, 2.5 minutes per training: 15 trainings in ~45 min on 2 cores. On a GPU:
-#   python src/sweep.py sweep=condition_layer_ablation 'sweep.train_overrides=[+profile=gpu]'
-train_overrides: ["+profile=cpu", "trainer.max_time=00:00:02:30"]
+#   python src/sweep.py sweep=condition_layer_ablation 'sweep.train_overrides=[profile=gpu]'
+train_overrides: ["profile=cpu", "trainer.max_time=00:00:02:30"]
 params:
   condition_layer:
     type: categorical

@@ -17,7 +17,7 @@ the encoding is a training choice, not a data choice. Four encodings (paper §II
   layer linearly. Unlike `onehot` it does not quantise (8 bins of the bridge's 20-300 N are 35 N
   wide, about half a voxel of sag each).
 
-Bridge, 12-epoch CPU trainings (`+profile=cpu`, 2 seeds), test max-deflection error and
+Bridge, 12-epoch CPU trainings (`profile=cpu`, 2 seeds), test max-deflection error and
 verdicts on the 12 unseen depth PNGs of benchmarks/check_predict_unseen.py: `continuous`
 0.32 voxel (one seed), 11/12 (10/12 in its `make repro` run); `onehot` (8 bins) 0.18 / 0.21,
 11/12 and 9/12 (binned forces); `hat` with 8 nodes 0.19 / 0.23, 12/12 and 11/12; with 16
