@@ -6,23 +6,30 @@ overrides and writes reports/eval/<experiment>/ (metrics.json, plots/, summary.m
 
 from __future__ import annotations
 
-import sys
+from defonet.entry import EntryPoint
 
-from defonet.config import compose
-from defonet.errors import run_guarded
+ENTRY = EntryPoint(
+    program="evaluate", config_name="evaluate",
+    summary="Score an experiment's generator (and its autoencoder baseline) on the test split "
+            "against the FEM; writes <evaluate.out_dir> (metrics.json, plots/, summary.md).",
+    examples=("python src/evaluate.py +experiment=bridge",
+              "python src/evaluate.py +experiment=foam evaluate.split=val",
+              "python src/evaluate.py -m +experiment=bridge seed=0,1,2  # after train.py -m"),
+    output_keys=("paths.model_dir", "evaluate.out_dir"), appendable_groups=("experiment",))
 
-USAGE = "usage: python src/evaluate.py +experiment=NAME [hydra overrides ...]"
+
+def evaluate_one(cfg) -> dict:
+    from defonet.evaluation import evaluate_experiment
+
+    metrics = evaluate_experiment(cfg)
+    print(headline(metrics))
+    return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
-    overrides = sys.argv[1:] if argv is None else list(argv)
-    if {"-h", "--help"} & set(overrides):
-        print(USAGE)
-        return 0
-    from defonet.evaluation import evaluate_experiment
+    from defonet.entry import run_entry
 
-    metrics = evaluate_experiment(compose("evaluate", overrides))
-    print(headline(metrics))
+    run_entry(ENTRY, argv, evaluate_one)
     return 0
 
 
@@ -40,4 +47,6 @@ def headline(metrics: dict) -> str:
 
 
 if __name__ == "__main__":
+    from defonet.errors import run_guarded
+
     raise SystemExit(run_guarded(main, program="evaluate"))

@@ -7,23 +7,37 @@
 
 from __future__ import annotations
 
-import sys
+from defonet.entry import EntryPoint
 
-from defonet.config import compose
-from defonet.data.importers import import_dataset
-from defonet.errors import run_guarded
+ENTRY = EntryPoint(
+    program="import_dataset", config_name="import_dataset",
+    summary="Convert the authors' TFRecords or a COMSOL grid export into a defonet dataset "
+            "folder at <out>.",
+    examples=("python src/import_dataset.py source=tfrecord path=data/raw/3d-physnet "
+              "out=data/datasets/physnet",
+              "python src/import_dataset.py source=comsol path=export.txt "
+              "source.conditions=sweep.csv source.undeformed_column=0 out=data/comsol"),
+    output_keys=("out",))
 
 
-def main(argv: list[str] | None = None) -> dict:
-    cfg = compose("import_dataset", sys.argv[1:] if argv is None else argv)
+def import_one(cfg) -> dict:
+    from defonet.data.importers import import_dataset
+
     summary = import_dataset(cfg)
     splits = ", ".join(f"{k} {v}" for k, v in sorted(summary["splits"].items()))
-    print(
-        f"imported {summary['samples']} samples ({splits}) into {summary['out']} "
-        f"in {summary['seconds']:.1f} s"
-    )
+    print(f"imported {summary['samples']} samples ({splits}) into {summary['out']} "
+          f"in {summary['seconds']:.1f} s")
     return summary
 
 
+def main(argv: list[str] | None = None) -> int:
+    from defonet.entry import run_entry
+
+    run_entry(ENTRY, argv, import_one)
+    return 0
+
+
 if __name__ == "__main__":
-    run_guarded(main, program="import_dataset")
+    from defonet.errors import run_guarded
+
+    raise SystemExit(run_guarded(main, program="import_dataset"))

@@ -1,22 +1,37 @@
 """Simulate a dataset: `python src/simulate.py dataset=bridge out=data/bridge seed=0 n_jobs=2`.
 
-Thin entry point: composes `conf/simulate.yaml` with the command-line overrides and calls
-`defonet.data.simulate.simulate_from_config`.
+Thin entry point: Hydra's standard flags and composition of `conf/simulate.yaml`
+(`defonet.entry`), then `defonet.data.simulate.simulate_from_config` per run.
 """
 
 from __future__ import annotations
 
 import logging
-import sys
+
+from defonet.entry import EntryPoint
+
+ENTRY = EntryPoint(
+    program="simulate", config_name="simulate",
+    summary="Run the FEM over a scenario's sampled scenes and write a dataset folder "
+            "(manifest.json + shards) to <out>.",
+    examples=("python src/simulate.py dataset=bridge n_jobs=2",
+              "python src/simulate.py dataset=foam n_samples=20 out=data/datasets/foam_small",
+              "python src/simulate.py -m dataset=bridge seed=0,1 n_samples=10"),
+    output_keys=("out",))
+
+
+def simulate_one(cfg) -> str:
+    from defonet.data.simulate import simulate_from_config
+
+    path = simulate_from_config(cfg)
+    print(f"dataset written: {path}")
+    return str(path)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from defonet.config import compose
-    from defonet.data.simulate import simulate_from_config
+    from defonet.entry import run_entry
 
-    cfg = compose("simulate", sys.argv[1:] if argv is None else argv)
-    path = simulate_from_config(cfg)
-    print(f"dataset written: {path}")
+    run_entry(ENTRY, argv, simulate_one)
     return 0
 
 

@@ -6,23 +6,22 @@ the same command to resume it, or start more workers (worker=1, ...) on the same
 
 from __future__ import annotations
 
-import sys
+from defonet.entry import EntryPoint
 
-from defonet.errors import run_guarded
+ENTRY = EntryPoint(
+    program="sweep", config_name="sweep",
+    summary="Run one worker of an Optuna study over the train config (search spaces in "
+            "conf/sweep/); rerun to resume, start more workers with worker=1, 2, ...",
+    examples=("python src/sweep.py sweep=hparams sweep.n_trials=40",
+              "python src/sweep.py sweep=condition_layer_ablation",
+              "python src/sweep.py sweep=tiny sweep.storage=sqlite:///optuna.db worker=1"))
 
-USAGE = ("usage: python src/sweep.py sweep=NAME [sweep.n_trials=N] [sweep.storage=URL] "
-         "[worker=K] [hydra overrides ...]  (NAME: hparams, condition_layer_ablation, tiny)")
 
+def sweep_one(cfg) -> object:
+    from defonet.sweeps import run_sweep, sweep_spec_from_config
 
-def main(argv: list[str] | None = None) -> int:
-    overrides = sys.argv[1:] if argv is None else list(argv)
-    if {"-h", "--help"} & set(overrides):
-        print(USAGE)
-        return 0
-    from defonet.sweeps import run_sweep, sweep_from_overrides
-
-    spec, worker = sweep_from_overrides(overrides)
-    result = run_sweep(spec, worker=worker)
+    spec = sweep_spec_from_config(cfg.sweep)
+    result = run_sweep(spec, worker=int(cfg.worker))
     best = ("no complete trial" if result.best_trial_number is None else
             f"best trial {result.best_trial_number}: {spec.metric} = {result.best_value:.4g} "
             f"{result.best_params}")
@@ -34,8 +33,17 @@ def main(argv: list[str] | None = None) -> int:
     if result.report is not None:
         print(f"ablation: {result.report['paths']['md']} (winner {spec.report.group_by} = "
               f"{result.report['winner']})")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    from defonet.entry import run_entry
+
+    run_entry(ENTRY, argv, sweep_one)
     return 0
 
 
 if __name__ == "__main__":
+    from defonet.errors import run_guarded
+
     raise SystemExit(run_guarded(main, program="sweep"))

@@ -14,8 +14,8 @@ from optuna.trial import TrialState
 from defonet.data.dataset import Sample, write_dataset
 from defonet.geometry.grid import GridSpec
 from defonet.sweeps import run_sweep, sweep_from_overrides
+from factories import FIELDS, PITCH_M, R, sag_profile_vox, slab_grids, top_view
 from test_sweep_support import fresh_tracking_uri
-from test_train import FIELDS, PITCH_M, R, sag_profile_vox, slab_grids, top_view
 
 SPLITS = {"train": 12, "val": 4, "test": 4}
 

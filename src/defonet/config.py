@@ -2,7 +2,8 @@
 
 Entry scripts use Hydra's compose API instead of `@hydra.main`, so a bad override (an unknown
 group, a wrong type) becomes one `ConfigError` line rather than Hydra's multi-line report, and
-no `outputs/` folder is written for runs that never start.
+no `outputs/` folder is written for runs that never start; `defonet.entry` gives them Hydra's
+standard flags (--help, --cfg, --info, -m) on top.
 """
 
 from __future__ import annotations
@@ -25,7 +26,20 @@ def config_dir() -> Path:
 
 
 def compose(config_name: str, overrides: Sequence[str] = (), conf_dir: Path | None = None) -> DictConfig:
-    """Compose `conf/<config_name>.yaml` with Hydra overrides; errors become `ConfigError`."""
+    """Compose `conf/<config_name>.yaml` with Hydra overrides, resolved; errors become
+    `ConfigError`."""
+    cfg = compose_unresolved(config_name, overrides, conf_dir)
+    try:
+        OmegaConf.resolve(cfg)
+    except Exception as exc:
+        raise ConfigError(f"config: {one_line(exc)}") from None
+    return cfg
+
+
+def compose_unresolved(config_name: str, overrides: Sequence[str] = (),
+                       conf_dir: Path | None = None, with_hydra: bool = False) -> DictConfig:
+    """The composed config before `${...}` interpolations resolve (what `--cfg job` prints);
+    `with_hydra` adds Hydra's own node (`hydra.runtime.choices`: the option of each group)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -34,16 +48,12 @@ def compose(config_name: str, overrides: Sequence[str] = (), conf_dir: Path | No
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=directory, version_base="1.3"):
-            cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
+            return hydra_compose(config_name=config_name, overrides=list(overrides),
+                                 return_hydra_config=with_hydra)
     except Exception as exc:  # Hydra raises several types; all are user errors here.
         raise ConfigError(f"config: {_without_search_path(one_line(exc))}") from None
     finally:
         GlobalHydra.instance().clear()
-    try:
-        OmegaConf.resolve(cfg)
-    except Exception as exc:
-        raise ConfigError(f"config: {one_line(exc)}") from None
-    return cfg
 
 
 def _without_search_path(message: str) -> str:

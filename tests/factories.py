@@ -1,0 +1,102 @@
+"""Tiny synthetic data for tests that train: a plank on a 16³ grid whose sag depends on the
+condition (material, force, load position), so a network can learn it in a few epochs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.geometry.grid import GridSpec
+
+R = 16
+PITCH_M = 0.02
+TRUNCATION = 3.0
+FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
+          ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
+SPAN = (2, 14)  # plank along x, voxels
+WIDTH = (4, 12)  # across y
+TOP_VOX, THICKNESS_VOX = 8.0, 1.5
+STIFFNESS = {"plywood": 2.0, "aluminium": 0.5}  # voxels of sag per 100 N
+
+
+def sag_profile_vox(material: str, force_n: float, position_frac: float) -> np.ndarray:
+    """A smooth sag along x, zero at the supports, peaking near the load position."""
+    x = np.arange(R) + 0.5
+    u = np.clip((x - SPAN[0]) / (SPAN[1] - SPAN[0]), 0, 1)
+    warped = u ** (np.log(0.5) / np.log(position_frac))  # peak moves to the load
+    return STIFFNESS[material] * force_n / 100.0 * np.sin(np.pi * warped)
+
+
+def slab_grids(sag_vox: np.ndarray):
+    """Fraction, conservative binary and TSDF (voxel units) of a plank with top TOP − sag(x)."""
+    z = np.arange(R)
+    zc = z + 0.5
+    fraction = np.zeros((R, R, R), np.float32)
+    tsdf = np.full((R, R, R), TRUNCATION, np.float32)
+    for ix in range(*SPAN):
+        top = TOP_VOX - sag_vox[ix]
+        bottom = top - THICKNESS_VOX
+        column = np.clip(np.minimum(z + 1, top) - np.maximum(z, bottom), 0, 1)
+        distance = np.where(zc > top, zc - top, np.where(zc < bottom, bottom - zc,
+                                                         -np.minimum(zc - bottom, top - zc)))
+        fraction[ix, WIDTH[0]:WIDTH[1], :] = column
+        tsdf[ix, WIDTH[0]:WIDTH[1], :] = np.clip(distance, -TRUNCATION, TRUNCATION)
+    return fraction, fraction > 0, tsdf
+
+
+def top_view(binary: np.ndarray) -> np.ndarray:
+    """What a camera above sees: the topmost occupied voxel of each column."""
+    view = np.zeros_like(binary)
+    filled = binary.any(axis=2)
+    top = R - 1 - np.argmax(binary[:, :, ::-1], axis=2)
+    ix, iy = np.nonzero(filled)
+    view[ix, iy, top[ix, iy]] = True
+    return view
+
+
+def make_dataset(path, n_train=24, n_val=8, seed=0, resolution=R):
+    rng = np.random.default_rng(seed)
+    und_fraction, und_binary, und_tsdf = slab_grids(np.zeros(R))
+    samples = []
+    for i in range(n_train + n_val):
+        material = ("plywood", "aluminium")[i % 2]
+        force_n = float(rng.choice([40.0, 80.0, 120.0]))
+        position = float(rng.choice([0.3, 0.5, 0.7]))
+        fraction, binary, tsdf = slab_grids(sag_profile_vox(material, force_n, position))
+        samples.append(Sample(
+            name=f"s{i:03d}", split="train" if i < n_train else "val",
+            input_occupancy=top_view(und_binary), target_fraction=fraction, target_binary=binary,
+            undeformed_fraction=und_fraction, undeformed_binary=und_binary,
+            condition={"material": material, "force_n": force_n,
+                       "load_position_m": position * (SPAN[1] - SPAN[0]) * PITCH_M},
+            target_tsdf=tsdf, undeformed_tsdf=und_tsdf, meta={"scene": "synthetic"},
+        ))
+    grid = GridSpec(resolution, (0.0, 0.0, 0.0), PITCH_M)
+    return write_dataset(path, samples, grid, FIELDS, samples_per_shard=16)
+
+
+
+def tiny_train_overrides(dataset_path, work: Path, *extra: str) -> list[str]:
+    """A bridge-experiment training on the tiny dataset: 16³, two levels, 2 epochs, one thread,
+    every store under `work`."""
+    return [
+        "+experiment=bridge",
+        f"data.path={dataset_path}",
+        f"paths.model_dir={work / 'model'}",
+        f"logger.tracking_uri=sqlite:///{work / 'mlflow.db'}",
+        f"logger.artifact_location={work / 'mlartifacts'}",
+        "model.resolution=16",
+        "model.generator.channels=[8,16]",
+        "model.generator.latent_dim=32",
+        "model.critic.channels=[8,16]",
+        "trainer.max_epochs=2",
+        # one thread: on a shared 2-core machine two OpenMP threads per process thrash (7x slower)
+        "trainer.threads=1",
+        "data.batch_size=4",
+        "optim.lr_initial=2e-3",
+        "optim.lr=2e-3",
+        "image_every_n_epochs=1",
+        *extra,
+    ]
