@@ -55,19 +55,17 @@ class PrimaryOutput(torch.nn.Module):
 def model_spec(name: str) -> dict:
     """The generator options of conf/model/<name>.yaml (compact, slim, paper), composed by Hydra
     as training composes them, so the benchmark times the networks the configs train."""
+    from omegaconf import OmegaConf
+
     from defonet.config import compose
 
-    gen = compose("train", [f"model={name}"]).model.generator
-    spec = {key: gen[key] for key in ("latent_dim", "downsampling", "tsdf_head",
-                                      "decoder_condition", "decoder_coordinates") if key in gen}
-    spec["channels"] = tuple(gen.channels)
-    return spec
+    return OmegaConf.to_container(compose("train", [f"model={name}"]).model.generator)
 
 
 def build(spec: dict, resolution: int = 64) -> Generator:
     torch.manual_seed(0)
-    return Generator(GeneratorSpec(resolution=resolution, condition_dim=CONDITION_DIM,
-                                   **spec)).eval()
+    model = {"resolution": resolution, "generator": spec}
+    return Generator(GeneratorSpec.from_config(model, CONDITION_DIM)).eval()
 
 
 def plank_input(batch: int, resolution: int = 64) -> torch.Tensor:

@@ -13,8 +13,9 @@ evaluate:
   out_dir: reports/eval/${experiment_name}
   # bridge | foam | generalisation; anything else is inferred from the samples' scene.
   scenario: ${scenario}
-  # Turtlebot 2 ground clearance (paper §IV-A).
-  clearance_m: 0.015
+  # Robot ground clearance in m; null = the Turtlebot 2's (paper §IV-A, 15 mm; its one home is
+  # defonet.physics.loads, which the CLI and the route planner read too).
+  clearance_m: null
   batch_size: 8
   profile_cases: 12
   render_cases: 3

@@ -100,3 +100,50 @@ def tiny_train_overrides(dataset_path, work: Path, *extra: str) -> list[str]:
         "image_every_n_epochs=1",
         *extra,
     ]
+
+
+def generator_spec(**fields):
+    """A small generator spec: strided, TSDF head, no decoder extras unless `fields` say so."""
+    from defonet.models.generator import GeneratorSpec
+
+    base = dict(resolution=16, channels=(4, 8), latent_dim=8, condition_dim=0,
+                downsampling="strided", tsdf_head=True, truncation_voxels=3.0,
+                negative_slope=0.2, decoder_condition=False, decoder_coordinates=False)
+    return GeneratorSpec(**{**base, **fields})
+
+
+def critic_spec(**fields):
+    """A small critic spec (condition beside the paper's second layer unless `fields` say so)."""
+    from defonet.models.critic import CriticSpec
+
+    base = dict(resolution=16, in_channels=2, channels=(4, 8), condition_dim=0,
+                condition_layer=1, negative_slope=0.2)
+    return CriticSpec(**{**base, **fields})
+
+
+def tiny_model_cfg(resolution: int = 16, channels=(4, 8), tsdf_head: bool = True,
+                   name: str = "tiny") -> dict:
+    """A complete `model` config node for a tiny network (every key the specs require)."""
+    spec = generator_spec(resolution=resolution, channels=tuple(channels), tsdf_head=tsdf_head)
+    generator = {k: v for k, v in vars(spec).items() if k not in ("resolution", "condition_dim")}
+    return {"name": name, "resolution": resolution,
+            "generator": {**generator, "channels": list(channels)},
+            "critic": {"channels": [4, 8], "condition_layer": 1, "negative_slope": 0.2}}
+
+
+def comsol_options(**fields):
+    """conf/source/comsol.yaml's options with `fields` changed."""
+    from dataclasses import replace
+
+    from defonet.data.importers.comsol import ComsolOptions
+
+    return replace(ComsolOptions.defaults(), **fields)
+
+
+def physnet_options(**fields):
+    """conf/source/tfrecord.yaml's options with `fields` changed."""
+    from dataclasses import replace
+
+    from defonet.data.importers.physnet import PhysNetOptions
+
+    return replace(PhysNetOptions.defaults(), **fields)

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from factories import tiny_model_cfg
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "bad_inputs.md"
 UPDATE_ENV = "DEFONET_UPDATE_CATALOGUE"
@@ -292,9 +294,7 @@ def _tiny_checkpoint(path: Path, grid, channels=(4, 8)) -> Path:
     fields = [ConditionField("material", "categorical", categories=("aluminium", "plywood")),
               ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
     encoder = build_encoder("continuous", fields, np.array([[0, 61.8, 0.1], [1, 110.8, 0.5]]))
-    model_cfg = {"name": "tiny", "resolution": grid.resolution,
-                 "generator": {"channels": list(channels), "latent_dim": 8,
-                               "downsampling": "strided", "tsdf_head": True}}
+    model_cfg = tiny_model_cfg(grid.resolution, channels)
     torch.manual_seed(0)
     generator = build_generator(model_cfg, encoder.dim)
     path.parent.mkdir(parents=True, exist_ok=True)

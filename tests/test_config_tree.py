@@ -146,3 +146,62 @@ def test_missing_dataset_is_a_user_error(tmp_path):
                             f"paths.model_dir={tmp_path / 'm'}"])
     with pytest.raises(UserError, match="dataset not found"):
         train(cfg)
+
+
+def _yaml_options(group: str) -> list[str]:
+    return sorted(p.stem for p in (ROOT / "conf" / group).glob("*.yaml"))
+
+
+def _spec_builders():
+    from omegaconf import OmegaConf
+
+    from defonet.models.critic import CriticSpec
+    from defonet.models.generator import GeneratorSpec
+    from defonet.models.settings import LossSpec, OptimSpec
+
+    def plain(node):
+        return OmegaConf.to_container(node, resolve=True)
+
+    return {
+        "model": [(GeneratorSpec, lambda c: GeneratorSpec.from_config(plain(c.model), 3),
+                   lambda c: {**plain(c.model.generator), "resolution": c.model.resolution}),
+                  (CriticSpec, lambda c: CriticSpec.from_config(plain(c.model), 3, 2),
+                   lambda c: {**plain(c.model.critic), "resolution": c.model.resolution})],
+        "loss": [(LossSpec, lambda c: LossSpec.from_config(plain(c.loss)), lambda c: plain(c.loss))],
+        "optim": [(OptimSpec, lambda c: OptimSpec.from_config(plain(c.optim)),
+                   lambda c: plain(c.optim))],
+    }
+
+
+@pytest.mark.parametrize("group, option", [(g, o) for g in ("model", "loss", "optim")
+                                           for o in _yaml_options(g)])
+def test_every_spec_equals_its_yaml_and_holds_no_default_of_its_own(group, option):
+    """The YAML is the one home of each default: a spec built from any group option carries
+    exactly the YAML's values, and the spec class has no Python default that could disagree
+    (as `decoder_condition` once did: true in the YAML, false in the dataclass)."""
+    import dataclasses
+
+    cfg = compose("train", [f"{group}={option}"])
+    for spec_class, build, yaml_values in _spec_builders()[group]:
+        spec = dataclasses.asdict(build(cfg))
+        expected = yaml_values(cfg)
+        assert {k: spec[k] for k in expected} == {
+            k: tuple(v) if isinstance(v, list) else v for k, v in expected.items()}
+        assert set(expected) | {"condition_dim", "in_channels"} >= set(spec)
+        assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+                   for f in dataclasses.fields(spec_class)), spec_class.__name__
+
+
+@pytest.mark.parametrize("override, culprit", [
+    ("~loss.tsdf_band_weight", "loss: missing key(s) ['tsdf_band_weight']"),
+    ("~model.generator.decoder_condition", "model.generator: missing key(s) ['decoder_condition']"),
+    ("++loss.tsdf_band_wieght=3", "loss: unknown key(s) ['tsdf_band_wieght']"),
+    ("loss.critic_steps=1.5", "loss.critic_steps=1.5 is not an integer"),
+    ("model.generator.tsdf_head=3", "model.generator.tsdf_head=3 is not true or false"),
+    ("optim.critic_lr=fast", "optim.critic_lr='fast' is not a number"),
+])
+def test_a_missing_unknown_or_mistyped_spec_key_is_one_line(override, culprit):
+    cfg = compose("train", ["+experiment=bridge", override])
+    with pytest.raises(ConfigError) as error:
+        validate_config(cfg)
+    assert culprit in str(error.value)

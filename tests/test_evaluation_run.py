@@ -13,7 +13,9 @@ from omegaconf import OmegaConf
 from defonet.data.dataset import ConditionField, Sample, open_dataset, write_dataset
 from defonet.errors import DataError
 from defonet.evaluation import baselines, report
+from defonet.evaluation.settings import EvaluationSpec
 from defonet.geometry.grid import GridSpec
+from factories import tiny_model_cfg
 
 pytest.importorskip("defonet.geometry.readout")
 
@@ -130,8 +132,7 @@ def tiny_checkpoint(path, dataset, extra=None):
     from defonet.models.generator import build_generator
 
     torch.manual_seed(0)
-    model_cfg = {"name": "compact", "resolution": RESOLUTION,
-                 "generator": {"channels": [2, 4], "latent_dim": 8, "tsdf_head": True}}
+    model_cfg = tiny_model_cfg(RESOLUTION, (2, 4), name="compact")
     encoder = build_encoder("continuous", dataset.condition_fields,
                             dataset.condition_matrix())  # all rows: a test-only range
     generator = build_generator(model_cfg, encoder.dim)
@@ -253,10 +254,18 @@ def test_evaluate_config_reads_what_training_wrote(monkeypatch):
     # A profile composes into evaluation exactly as into training (same model to load).
     gpu = compose("evaluate", ["+experiment=bridge", "profile=gpu"])
     assert gpu.model == compose("train", ["+experiment=bridge", "profile=gpu"]).model
-    assert report._profile_name(gpu, None) == "gpu"
-    assert report._profile_name(evaluate, None) == "cpu"  # the default profile states itself
-    custom = compose("evaluate", ["+experiment=bridge", "evaluate.profile=null"])
-    assert "unstated" in report._profile_name(custom, None)
+    def stated(cfg):
+        return report._profile_name(EvaluationSpec.from_config(cfg.evaluate), cfg, None)
+
+    assert stated(gpu) == "gpu"
+    assert stated(evaluate) == "cpu"  # the default profile states itself
+    assert "unstated" in stated(compose("evaluate", ["+experiment=bridge", "evaluate.profile=null"]))
+    # Every evaluate key comes from conf/evaluate.yaml: the spec holds exactly its values.
+    from dataclasses import asdict
+
+    from omegaconf import OmegaConf
+    assert asdict(EvaluationSpec.from_config(evaluate.evaluate)) == OmegaConf.to_container(
+        evaluate.evaluate)
 
 
 def test_entry_script_reports_a_missing_dataset_in_one_line(tmp_path):

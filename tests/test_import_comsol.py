@@ -11,8 +11,9 @@ import yaml
 from defonet.config import compose
 from defonet.data.dataset import open_dataset
 from defonet.data.importers import import_dataset
-from defonet.data.importers.comsol import ComsolOptions, import_comsol, read_comsol_export
+from defonet.data.importers.comsol import import_comsol, read_comsol_export
 from defonet.errors import DataError, UserError
+from factories import comsol_options
 
 RES = 8
 PITCH_M = 0.01
@@ -76,7 +77,7 @@ def sweep(tmp_path):
     return export, conditions
 
 
-OPTIONS = ComsolOptions(expect_resolution=RES, undeformed_column=0)
+OPTIONS = comsol_options(expect_resolution=RES, undeformed_column=0)
 
 
 def test_grid_spec_comes_from_the_coordinates(sweep):
@@ -139,7 +140,7 @@ def test_separate_undeformed_export_and_yaml_conditions(tmp_path):
             }
         )
     )
-    options = ComsolOptions(expect_resolution=RES, val_fraction=0.0, test_fraction=0.5, seed=3)
+    options = comsol_options(expect_resolution=RES, val_fraction=0.0, test_fraction=0.5, seed=3)
     dataset = open_dataset(
         import_comsol(export, conditions, tmp_path / "ds", options, undeformed_path=reference)
     )
@@ -152,7 +153,7 @@ def test_separate_undeformed_export_and_yaml_conditions(tmp_path):
 
 def test_grid_other_than_expected_is_refused(sweep):
     with pytest.raises(DataError, match=r"the grid is 8³, expected 64³"):
-        read_comsol_export(sweep[0], ComsolOptions())
+        read_comsol_export(sweep[0], comsol_options())
 
 
 def test_ragged_rows_and_non_cubic_grids_are_refused(sweep, tmp_path):
@@ -176,7 +177,7 @@ def test_ragged_rows_and_non_cubic_grids_are_refused(sweep, tmp_path):
 
 def test_missing_undeformed_choice_is_a_user_error(sweep, tmp_path):
     with pytest.raises(UserError, match="undeformed_column"):
-        import_comsol(*sweep, tmp_path / "ds", ComsolOptions(expect_resolution=RES))
+        import_comsol(*sweep, tmp_path / "ds", comsol_options(expect_resolution=RES))
 
 
 def test_hydra_source_comsol(sweep, tmp_path):

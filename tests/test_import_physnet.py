@@ -13,13 +13,13 @@ from defonet.config import compose
 from defonet.data.dataset import open_dataset
 from defonet.data.importers import import_dataset
 from defonet.data.importers.physnet import (
-    PhysNetOptions,
     import_physnet,
     resolve_tfrecord_inputs,
     tsdf_from_binary,
 )
 from defonet.data.importers.tfrecord import write_records
 from defonet.errors import DataError, UserError
+from factories import physnet_options
 from physnet_support import physnet_example, write_physnet_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,8 +31,8 @@ def physnet_dir(tmp_path) -> Path:
     return write_physnet_dir(tmp_path / "physnet")
 
 
-def small_options(**changes) -> PhysNetOptions:
-    return PhysNetOptions(**{"resolution": RES, "val_fraction": 0.2, **changes})
+def small_options(**changes):
+    return physnet_options(**{"resolution": RES, "val_fraction": 0.2, **changes})
 
 
 def test_import_keeps_file_splits_and_carves_val_from_train(physnet_dir, tmp_path):

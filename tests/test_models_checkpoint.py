@@ -12,6 +12,7 @@ from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
 from defonet.models.checkpoint import load_generator, save_generator
 from defonet.models.generator import Generator, GeneratorSpec
+from factories import tiny_model_cfg
 
 FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
           ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
@@ -19,10 +20,7 @@ GRID = GridSpec(16, (-0.05, -0.2, -0.2), 0.025)
 
 
 def model_cfg(channels=(4, 8), tsdf_head=True) -> dict:
-    return {"name": "tiny", "resolution": 16,
-            "generator": {"channels": list(channels), "latent_dim": 8, "downsampling": "strided",
-                          "tsdf_head": tsdf_head, "truncation_voxels": 3.0},
-            "critic": {"channels": [4, 8], "condition_layer": 1}}
+    return tiny_model_cfg(16, channels, tsdf_head)
 
 
 def saved(tmp_path, channels=(4, 8), tsdf_head=True, seed=0):

@@ -131,10 +131,14 @@ def test_tsdf_change_weight_weighs_the_voxels_the_deformation_moved():
 
 
 def test_learning_rate_schedule_is_the_papers_then_an_optional_exponential_decay():
-    from defonet.models.icgan import generator_lr
+    from dataclasses import replace
 
-    paper = {"lr_initial": 5e-4, "lr_initial_epochs": 1, "lr": 1e-4}
-    assert [generator_lr(paper, e) for e in range(3)] == [5e-4, 1e-4, 1e-4]
-    decayed = {**paper, "lr_gamma": 0.5}
-    assert generator_lr(decayed, 0) == 5e-4  # the initial epochs are not decayed
-    assert [generator_lr(decayed, e) for e in (1, 2, 4)] == pytest.approx([1e-4, 5e-5, 1.25e-5])
+    from defonet.models.settings import OptimSpec
+
+    paper = OptimSpec(lr_initial=5e-4, lr_initial_epochs=1, lr_gamma=1.0, lr=1e-4, beta1=0.5,
+                      beta2=0.999, critic_lr=None)
+    assert [paper.generator_lr(e) for e in range(3)] == [5e-4, 1e-4, 1e-4]
+    decayed = replace(paper, lr_gamma=0.5)
+    assert decayed.generator_lr(0) == 5e-4  # the initial epochs are not decayed
+    assert [decayed.generator_lr(e) for e in (1, 2, 4)] == pytest.approx([1e-4, 5e-5, 1.25e-5])
+    assert paper.critic_lr_for(1e-3) == 1e-3 and replace(paper, critic_lr=1e-4).critic_lr_for(1e-3) == 1e-4

@@ -8,8 +8,9 @@ import torch
 
 from defonet.config import compose
 from defonet.errors import ConfigError
-from defonet.models.critic import Critic, CriticSpec
+from defonet.models.critic import Critic
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
+from factories import critic_spec, generator_spec
 
 K3 = 4**3  # every conv and transposed conv has a 4³ kernel
 
@@ -68,7 +69,7 @@ def test_paper_model_size_built_on_the_meta_device():
 
 @pytest.mark.parametrize("downsampling", ["maxpool", "strided"])
 def test_small_paper_style_variant_runs_forward_and_backward(downsampling):
-    spec = GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=16, condition_dim=3,
+    spec = generator_spec(resolution=16, channels=(4, 8), latent_dim=16, condition_dim=3,
                          downsampling=downsampling, tsdf_head=False)
     generator = Generator(spec)
     out = generator(torch.rand(2, 16, 16, 16), torch.rand(2, 3))
@@ -79,7 +80,7 @@ def test_small_paper_style_variant_runs_forward_and_backward(downsampling):
 
 def test_skip_connections_carry_encoder_features_to_the_decoder():
     torch.manual_seed(0)
-    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+    generator = Generator(generator_spec(resolution=16, channels=(4, 8), latent_dim=8,
                                         condition_dim=2))
     x = (torch.rand(1, 1, 16, 16, 16) > 0.7).float()
     skips = generator.encode(x)
@@ -94,7 +95,7 @@ def test_skip_connections_carry_encoder_features_to_the_decoder():
 
 def test_condition_changes_the_generator_output():
     torch.manual_seed(0)
-    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+    generator = Generator(generator_spec(resolution=16, channels=(4, 8), latent_dim=8,
                                         condition_dim=2))
     x = torch.rand(1, 16, 16, 16)
     a = generator(x, torch.tensor([[0.0, 1.0]]))["logits"]
@@ -103,7 +104,7 @@ def test_condition_changes_the_generator_output():
 
 
 def _small(resolution: int = 16, **options) -> Generator:
-    return Generator(GeneratorSpec(resolution=resolution, channels=(4, 8), latent_dim=8,
+    return Generator(generator_spec(resolution=resolution, channels=(4, 8), latent_dim=8,
                                    condition_dim=2, **options))
 
 
@@ -171,7 +172,7 @@ def test_inference_reuses_the_coordinate_term_and_gives_the_training_output():
 
 
 def test_tsdf_head_is_bounded_by_the_truncation():
-    generator = Generator(GeneratorSpec(resolution=16, channels=(4, 8), latent_dim=8,
+    generator = Generator(generator_spec(resolution=16, channels=(4, 8), latent_dim=8,
                                         truncation_voxels=2.0))
     for p in generator.parameters():
         torch.nn.init.normal_(p, std=3.0)  # saturate
@@ -183,7 +184,7 @@ def test_tsdf_head_is_bounded_by_the_truncation():
 @pytest.mark.parametrize("layer", [0, 1, 2, 3])
 def test_critic_score_depends_on_the_condition_at_every_layer(layer):
     torch.manual_seed(layer)
-    critic = Critic(CriticSpec(resolution=16, in_channels=2, channels=(4, 8, 8),
+    critic = Critic(critic_spec(resolution=16, in_channels=2, channels=(4, 8, 8),
                                condition_dim=3, condition_layer=layer))
     pair = torch.rand(2, 2, 16, 16, 16)
     a = critic(pair, torch.tensor([[1.0, 0.0, 0.2]] * 2))
@@ -193,7 +194,7 @@ def test_critic_score_depends_on_the_condition_at_every_layer(layer):
 
 
 def test_critic_is_unbounded_and_has_no_batch_norm():
-    critic = Critic(CriticSpec(resolution=16, channels=(4, 8), condition_dim=1))
+    critic = Critic(critic_spec(resolution=16, channels=(4, 8), condition_dim=1))
     assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in critic.modules())
     with torch.no_grad():
         critic.score.weight.zero_()
@@ -205,7 +206,7 @@ def test_critic_scores_are_independent_per_sample():
     # No batch statistics: a sample's score must not depend on its batch mates (the gradient
     # penalty is per sample).
     torch.manual_seed(0)
-    critic = Critic(CriticSpec(resolution=16, channels=(4, 8), condition_dim=1))
+    critic = Critic(critic_spec(resolution=16, channels=(4, 8), condition_dim=1))
     pair, cond = torch.rand(3, 2, 16, 16, 16), torch.rand(3, 1)
     together = critic(pair, cond)
     alone = torch.stack([critic(pair[i:i + 1], cond[i:i + 1])[0] for i in range(3)])
@@ -215,9 +216,9 @@ def test_critic_scores_are_independent_per_sample():
 @pytest.mark.parametrize("layer", [-1, 5])
 def test_a_critic_layer_that_does_not_exist_is_refused(layer):
     with pytest.raises(ConfigError, match="condition_layer"):
-        CriticSpec(resolution=64, channels=(4, 8, 16, 32), condition_layer=layer)
+        critic_spec(resolution=64, channels=(4, 8, 16, 32), condition_layer=layer)
 
 
 def test_resolution_must_allow_every_halving():
     with pytest.raises(ConfigError, match="divisible"):
-        GeneratorSpec(resolution=24, channels=(4, 8, 16, 32))
+        generator_spec(resolution=24, channels=(4, 8, 16, 32))

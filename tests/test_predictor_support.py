@@ -21,6 +21,7 @@ from defonet.geometry.depth import render_depth, save_depth_png
 from defonet.geometry.grid import GridSpec
 from defonet.physics.loads import robot_weight_n
 from defonet.physics.scenes import BridgeScene
+from factories import tiny_model_cfg
 
 LENGTH_M, WIDTH_M, THICKNESS_M = 0.6, 0.4, 0.005
 MATERIALS = ("aluminium", "plywood")
@@ -82,9 +83,7 @@ def tiny_checkpoint(path: Path, grid: GridSpec | None = None, channels=(4, 8)) -
 
     grid = grid or bridge_grid()
     enc = encoder()
-    model_cfg = {"name": "tiny", "resolution": grid.resolution,
-                 "generator": {"channels": list(channels), "latent_dim": 8,
-                               "downsampling": "strided", "tsdf_head": True}}
+    model_cfg = tiny_model_cfg(grid.resolution, channels)
     torch.manual_seed(0)
     generator = build_generator(model_cfg, enc.dim)
     return save_generator(path, generator, model_cfg=model_cfg, encoder=enc, grid=grid,

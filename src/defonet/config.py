@@ -8,12 +8,18 @@ standard flags (--help, --cfg, --info, -m) on top.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 from omegaconf import DictConfig, OmegaConf
 
 from defonet.errors import ConfigError, one_line
+
+T = TypeVar("T")
 
 #: The config library shipped beside the package (repo layout: <root>/conf, <root>/src/defonet).
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -78,3 +84,68 @@ def require(condition: bool, message: str) -> None:
     """Raise a `ConfigError` with `message` unless `condition` holds."""
     if not condition:
         raise ConfigError(message)
+
+
+def plain_mapping(node: Mapping) -> dict:
+    """A config node as a plain dict (mandatory `???` values stay as the string)."""
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=False)
+    return dict(node)
+
+
+def spec_from_mapping(cls: type[T], values: Mapping, where: str, **fixed: object) -> T:
+    """Build the frozen dataclass `cls` from a config node, strictly.
+
+    The YAML is the one home of every default: each field must be in `values` (or given in
+    `fixed`, for what the config does not hold, e.g. a dimension known from the data), no key
+    may be unknown, and each value must have the field's type (an int where a float is due is
+    fine). A mistake is one `ConfigError` naming `where.key`."""
+    if isinstance(values, DictConfig):
+        values = OmegaConf.to_container(values, resolve=True)
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    given = dict(values)
+    unknown = sorted(set(given) - set(names))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; expected {sorted(set(names) - set(fixed))}")
+    # A field with a dataclass default is not a config knob (e.g. a shard size): it may be absent.
+    optional = {f.name for f in dataclasses.fields(cls)
+                if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+    missing = [name for name in names if name not in given and name not in fixed
+               and name not in optional]
+    if missing:
+        raise ConfigError(f"{where}: missing key(s) {missing} (the config must set them)")
+    kwargs = {name: fixed[name] if name in fixed else _typed(given[name], hints[name], f"{where}.{name}")
+              for name in names if name in fixed or name in given}
+    return cls(**kwargs)
+
+
+def _typed(value: object, hint: object, key: str) -> object:
+    """`value` as the annotated type, or a ConfigError naming `key`."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _typed(value, inner, key)
+    if origin is tuple:
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+            raise ConfigError(f"{key}={value!r} is not a list")
+        return tuple(_typed(item, args[0], key) for item in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} is not true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}={value!r} is not an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}={value!r} is not a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}={value!r} is not a string")
+        return value
+    return value

@@ -24,6 +24,8 @@ from defonet import outputs
 from defonet.data.dataset import Dataset
 from defonet.errors import ConfigError, DataError, one_line
 from defonet.evaluation import baselines, metrics, plots, scenarios
+from defonet.evaluation.settings import EvaluationSpec
+from defonet.tracking import DEFAULT_TRACKING_URI
 
 GRID_KEYS = ("iou", "chamfer_m", "deflection_error_m", "deflection_error_vox",
              "deflection_error_vs_target_m", "deflection_error_vs_target_vox", "location_error_m")
@@ -447,13 +449,6 @@ def experiment_markdown(metrics_json: dict) -> str:
 # ----------------------------------------------------------------------------- the run
 
 
-def _select(cfg, key: str, default=None):
-    from omegaconf import OmegaConf
-
-    value = OmegaConf.select(cfg, key, default=default)
-    return default if value is None else value
-
-
 #: Where training keeps its MLflow run id in the model dir (defonet.training.RUN_ID_FILE; not
 #: imported, so evaluation does not pull in Lightning). tests/test_train.py holds them together.
 TRAINING_RUN_ID_FILE = "mlflow_run_id"
@@ -508,33 +503,32 @@ def _load_methods(checkpoint: Path, ae_checkpoint: Path | None, grid):
     return gan, methods
 
 
-def _profile_name(cfg, loaded) -> str:
+def _profile_name(spec: EvaluationSpec, cfg, loaded) -> str:
     """The declared profile (cpu, gpu, ...), else what the run actually used."""
-    declared = _select(cfg, "evaluate.profile")
-    if declared:
-        return str(declared)
-    accelerator = _select(cfg, "trainer.accelerator", "unknown accelerator")
+    if spec.profile:
+        return spec.profile
+    from omegaconf import OmegaConf
+
+    accelerator = OmegaConf.select(cfg, "trainer.accelerator") or "unknown accelerator"
     return f"unstated (model {getattr(loaded, 'model_name', 'unknown')}, {accelerator})"
 
 
 def evaluate_experiment(cfg) -> dict:
     """Evaluate one experiment's checkpoint(s) on the test split and write its report folder."""
-    experiment = str(_select(cfg, "experiment_name", "experiment"))
-    data_path = Path(str(_select(cfg, "data.path", "")))
-    model_dir = Path(str(_select(cfg, "paths.model_dir", f"models/{experiment}")))
-    checkpoint = Path(str(_select(cfg, "evaluate.checkpoint", model_dir / "generator.pt")))
-    ae_value = _select(cfg, "evaluate.autoencoder_checkpoint",
-                       str(baselines.autoencoder_checkpoint_path(experiment)))
-    ae_checkpoint = Path(str(ae_value)) if ae_value else None
+    from omegaconf import OmegaConf
+
+    spec = EvaluationSpec.from_config(OmegaConf.to_container(cfg.evaluate, resolve=True))
+    experiment = str(cfg.experiment_name)
+    data_path = Path(str(cfg.data.path or ""))
+    model_dir = Path(str(cfg.paths.model_dir))
+    checkpoint = Path(spec.checkpoint)
+    ae_checkpoint = Path(spec.autoencoder_checkpoint) if spec.autoencoder_checkpoint else None
     if ae_checkpoint is not None and ae_checkpoint.resolve() == checkpoint.resolve():
         ae_checkpoint = None  # evaluating the autoencoder run itself: no baseline of itself
     # Refused before any work if the folder is not a report of ours.
-    out_dir = check_report_out(Path(str(_select(cfg, "evaluate.out_dir",
-                                                f"reports/eval/{experiment}"))))
-    split = str(_select(cfg, "evaluate.split", "test"))
-    clearance_m = float(_select(cfg, "evaluate.clearance_m", scenarios.CLEARANCE_M))
-    if not clearance_m > 0:
-        raise ConfigError(f"evaluate.clearance_m must be positive, got {clearance_m}")
+    out_dir = check_report_out(Path(spec.out_dir))
+    split = spec.split
+    clearance_m = spec.robot_clearance_m
     if not str(data_path):
         raise ConfigError("data.path is not set (which dataset to evaluate on?)")
 
@@ -543,11 +537,9 @@ def evaluate_experiment(cfg) -> dict:
     dataset = open_dataset(data_path)
     # The loader refuses, in one line, a checkpoint trained on another grid than the dataset's.
     gan, methods = _load_methods(checkpoint, ae_checkpoint, dataset.grid)
-    result = evaluate_dataset(dataset, methods, split=split,
-                              batch_size=int(_select(cfg, "evaluate.batch_size", 8)),
-                              n_profiles=int(_select(cfg, "evaluate.profile_cases", 12)),
-                              n_renders=int(_select(cfg, "evaluate.render_cases", 3)))
-    configured = str(_select(cfg, "evaluate.scenario", _select(cfg, "scenario", experiment)))
+    result = evaluate_dataset(dataset, methods, split=split, batch_size=spec.batch_size,
+                              n_profiles=spec.profile_cases, n_renders=spec.render_cases)
+    configured = spec.scenario
     scenes = {row["scene"] for row in result.rows["no_deformation"]}
     scenario = scenarios.paper_scenario(configured, scenes)
     all_rows = [row for rows in result.rows.values() for row in rows]
@@ -555,7 +547,7 @@ def evaluate_experiment(cfg) -> dict:
     summaries = method_summaries(result)
     metrics_json = {
         "experiment": experiment, "scenario": scenario or configured, "split": split,
-        "n_samples": result.n_samples, "profile": _profile_name(cfg, gan),
+        "n_samples": result.n_samples, "profile": _profile_name(spec, cfg, gan),
         "readout_kind": methods[0].readout_kind, "binary_rule": metrics.BINARY_RULE,
         "chamfer_rule": metrics.CHAMFER_RULE, "grid": dataset.grid.to_dict(),
         "dataset_hash": dataset.hash, "checkpoint": str(checkpoint),
@@ -571,8 +563,7 @@ def evaluate_experiment(cfg) -> dict:
         "environment": environment_info(),
     }
     run_id = _mlflow_run_id(gan, model_dir)
-    tracking_uri = str(_select(cfg, "evaluate.tracking_uri", os.environ.get(
-        "MLFLOW_TRACKING_URI", "sqlite:///mlflow.db")))
+    tracking_uri = spec.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
     history = plots.read_training_history(model_dir) or mlflow_history(run_id, tracking_uri)
     write_report_folder(out_dir, metrics_json, result, dataset.grid, history)
     metrics_json["mlflow"] = log_to_mlflow(out_dir, metrics_json, run_id, tracking_uri)

@@ -14,9 +14,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from defonet.evaluation.metrics import rmse
+from defonet.physics.loads import TURTLEBOT2_CLEARANCE_M
 
 #: Robot ground clearance (paper §IV-A): deflection or sink beyond it gets the robot stuck.
-CLEARANCE_M = 0.015
+CLEARANCE_M = TURTLEBOT2_CLEARANCE_M
 
 #: Paper Table I, RMSE (cm) of the max deformation per load position (m); "Wood" is plywood.
 PAPER_TABLE_I_CM: dict[tuple[str, float], dict[float, float]] = {

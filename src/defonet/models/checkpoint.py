@@ -19,7 +19,7 @@ import torch
 from defonet import outputs
 from defonet.data.conditions import ConditionEncoder
 from defonet.data.dataset import ConditionField
-from defonet.errors import UserError, one_line
+from defonet.errors import ConfigError, UserError, one_line
 from defonet.geometry.grid import GridSpec
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
 
@@ -193,6 +193,21 @@ def load_generator(
                         f"{one_line(exc)[:160]})") from None
 
 
+#: Generator keys added after format v1 was fixed, with the value a checkpoint written before
+#: the key existed was trained with (the feature did not exist then). Not config defaults:
+#: conf/model/*.yaml sets every key for new trainings.
+LEGACY_GENERATOR_KEYS = {"downsampling": "strided", "tsdf_head": True, "truncation_voxels": 3.0,
+                         "negative_slope": 0.2, "decoder_condition": False,
+                         "decoder_coordinates": False}
+
+
+def _with_legacy_keys(model_cfg: dict) -> dict:
+    generator = model_cfg.get("generator")
+    if not isinstance(generator, dict):
+        return model_cfg
+    return {**model_cfg, "generator": {**LEGACY_GENERATOR_KEYS, **generator}}
+
+
 def _build(path: Path, payload: dict, expect_model: str | None,
            expect_grid: GridSpec | None) -> LoadedGenerator:
     meta = payload["meta"]
@@ -208,8 +223,11 @@ def _build(path: Path, payload: dict, expect_model: str | None,
         )
     encoder = ConditionEncoder.from_dict(meta["encoder"])
     try:
-        generator = Generator(GeneratorSpec.from_config(model_cfg, int(meta["condition_dim"])))
+        spec = GeneratorSpec.from_config(_with_legacy_keys(model_cfg), int(meta["condition_dim"]))
+        generator = Generator(spec)
         generator.load_state_dict(payload["state_dict"], strict=True)
+    except ConfigError as exc:
+        raise UserError(f"checkpoint {path}: its model description is invalid: {exc}") from None
     except (RuntimeError, KeyError, ValueError, TypeError) as exc:
         raise UserError(
             f"checkpoint {path} does not fit its model description (other size?): "

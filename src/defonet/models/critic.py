@@ -16,17 +16,20 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class CriticSpec:
-    resolution: int = 64
-    in_channels: int = 2
-    channels: tuple[int, ...] = (16, 32, 64, 128)
-    condition_dim: int = 0
-    condition_layer: int = 1
-    negative_slope: float = 0.2
+    """The critic's shape. No field has a default: conf/model/*.yaml is their one home."""
+
+    resolution: int
+    in_channels: int
+    channels: tuple[int, ...]
+    condition_dim: int
+    condition_layer: int
+    negative_slope: float
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -46,15 +49,12 @@ class CriticSpec:
 
     @classmethod
     def from_config(cls, model_cfg: Mapping, condition_dim: int, in_channels: int) -> CriticSpec:
-        critic = dict(model_cfg["critic"])
-        return cls(
-            resolution=int(model_cfg["resolution"]),
-            in_channels=int(in_channels),
-            channels=tuple(critic["channels"]),
-            condition_dim=int(condition_dim),
-            condition_layer=int(critic.get("condition_layer", 1)),
-            negative_slope=float(critic.get("negative_slope", 0.2)),
-        )
+        """From a `model` config node (resolution + `critic` block); every key required."""
+        from defonet.models.generator import _resolution
+
+        return spec_from_mapping(cls, model_cfg["critic"], "model.critic",
+                                 resolution=_resolution(model_cfg), in_channels=int(in_channels),
+                                 condition_dim=int(condition_dim))
 
 
 def condition_masks(condition: torch.Tensor, resolution: int) -> torch.Tensor:

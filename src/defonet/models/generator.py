@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
 
 DOWNSAMPLING = ("maxpool", "strided")
@@ -36,16 +37,18 @@ DOWNSAMPLING = ("maxpool", "strided")
 
 @dataclass(frozen=True)
 class GeneratorSpec:
-    resolution: int = 64
-    channels: tuple[int, ...] = (16, 32, 64, 128)
-    latent_dim: int = 256
-    condition_dim: int = 0
-    downsampling: str = "strided"
-    tsdf_head: bool = True
-    truncation_voxels: float = 3.0
-    negative_slope: float = 0.2
-    decoder_condition: bool = False
-    decoder_coordinates: bool = False
+    """The generator's shape. No field has a default: conf/model/*.yaml is their one home."""
+
+    resolution: int
+    channels: tuple[int, ...]
+    latent_dim: int
+    condition_dim: int
+    downsampling: str
+    tsdf_head: bool
+    truncation_voxels: float
+    negative_slope: float
+    decoder_condition: bool
+    decoder_coordinates: bool
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -77,19 +80,17 @@ class GeneratorSpec:
 
     @classmethod
     def from_config(cls, model_cfg: Mapping, condition_dim: int) -> GeneratorSpec:
-        gen = dict(model_cfg.get("generator", model_cfg))
-        return cls(
-            resolution=int(model_cfg["resolution"]),
-            channels=tuple(gen["channels"]),
-            latent_dim=int(gen["latent_dim"]),
-            condition_dim=int(condition_dim),
-            downsampling=str(gen.get("downsampling", "strided")),
-            tsdf_head=bool(gen.get("tsdf_head", True)),
-            truncation_voxels=float(gen.get("truncation_voxels", 3.0)),
-            negative_slope=float(gen.get("negative_slope", 0.2)),
-            decoder_condition=bool(gen.get("decoder_condition", False)),
-            decoder_coordinates=bool(gen.get("decoder_coordinates", False)),
-        )
+        """From a `model` config node (resolution + `generator` block); every key required."""
+        return spec_from_mapping(cls, model_cfg["generator"], "model.generator",
+                                 resolution=_resolution(model_cfg),
+                                 condition_dim=int(condition_dim))
+
+
+def _resolution(model_cfg: Mapping) -> int:
+    value = model_cfg.get("resolution")
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"model.resolution={value!r} is not an integer")
+    return value
 
 
 class EncoderLevel(nn.Module):

@@ -28,6 +28,7 @@ from defonet.models.losses import (
     tsdf_l1,
     weighted_bce,
 )
+from defonet.models.settings import LossSpec, OptimSpec
 
 MONITOR = "val/deflection_error_vox"
 
@@ -41,17 +42,6 @@ def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
 
 
-def generator_lr(optim_cfg: Mapping, epoch: int) -> float:
-    """The generator's learning rate in `epoch` (0-based): `lr_initial` for `lr_initial_epochs`
-    epochs, then `lr * lr_gamma ** (epochs since)`. Exponential decay needs no epoch count, so
-    it suits wall-clock-capped runs."""
-    warm_epochs = int(optim_cfg["lr_initial_epochs"])
-    if epoch < warm_epochs:
-        return float(optim_cfg["lr_initial"])
-    gamma = float(optim_cfg.get("lr_gamma", 1.0))
-    return float(optim_cfg["lr"]) * gamma ** (epoch - warm_epochs)
-
-
 class IcGAN(L.LightningModule):
     def __init__(self, model_cfg: Mapping, loss_cfg: Mapping, optim_cfg: Mapping,
                  condition_dim: int, pitch_m: float = 1.0):
@@ -60,14 +50,15 @@ class IcGAN(L.LightningModule):
         self.automatic_optimization = False
         self.model_cfg = dict(model_cfg)
         self.loss_cfg = dict(loss_cfg)
-        self.optim_cfg = dict(optim_cfg)
+        self.loss = LossSpec.from_config(self.loss_cfg)
+        self.optim = OptimSpec.from_config(dict(optim_cfg))
         self.pitch_m = float(pitch_m)
         self.generator = build_generator(self.model_cfg, condition_dim)
         self.tsdf_head = self.generator.spec.tsdf_head
         self.truncation = self.generator.spec.truncation_voxels
         self.critic = build_critic(self.model_cfg, condition_dim, in_channels=1 + self.generator.n_heads)
-        self.beta = float(self.loss_cfg["beta"])
-        self.adversarial = self.beta < 1.0
+        self.beta = self.loss.beta
+        self.adversarial = self.loss.adversarial
 
     # -- helpers --------------------------------------------------------------------------
     @property
@@ -101,20 +92,19 @@ class IcGAN(L.LightningModule):
         (per-value gradient ~1/N) while the gradient-penalised critic is 1-Lipschitz over the
         whole grid (per-value gradient ~1/√N). Without 1/√N the adversarial term outweighs
         L_AE ~√N-fold (20× at 64³) and the occupancy collapses to empty early in training."""
-        if not self.loss_cfg.get("gan_normalise", True):
+        if not self.loss.gan_normalise:
             return 1.0
         return float(fake[0].numel()) ** -0.5
 
     def _ae_terms(self, out, batch) -> dict[str, torch.Tensor]:
-        bce = weighted_bce(out["logits"], batch["target_fraction"], float(self.loss_cfg["alpha"]))
+        bce = weighted_bce(out["logits"], batch["target_fraction"], self.loss.alpha)
         terms = {"bce": bce, "loss_ae": bce}
         if self.tsdf_head:
             l1 = tsdf_l1(out["tsdf"], batch["target_tsdf"],
-                         float(self.loss_cfg.get("tsdf_band_weight", 1.0)), self.truncation,
-                         batch.get("undeformed_tsdf"),
-                         float(self.loss_cfg.get("tsdf_change_weight", 1.0)))
+                         self.loss.tsdf_band_weight, self.truncation,
+                         batch.get("undeformed_tsdf"), self.loss.tsdf_change_weight)
             terms["tsdf_l1"] = l1
-            terms["loss_ae"] = bce + float(self.loss_cfg.get("tsdf_weight", 1.0)) * l1
+            terms["loss_ae"] = bce + self.loss.tsdf_weight * l1
         return terms
 
     def predicted_occupancy(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -133,20 +123,17 @@ class IcGAN(L.LightningModule):
 
     # -- optimisation ---------------------------------------------------------------------
     def configure_optimizers(self):
-        betas = (float(self.optim_cfg["beta1"]), float(self.optim_cfg["beta2"]))
-        lr = float(self.optim_cfg["lr_initial"])
+        betas = (self.optim.beta1, self.optim.beta2)
+        lr = self.optim.lr_initial
         opt_g = torch.optim.Adam(self.generator.parameters(), lr=lr, betas=betas)
         opt_d = torch.optim.Adam(self.critic.parameters(), lr=self.critic_lr(lr), betas=betas)
         return [opt_g, opt_d]
 
     def current_lr(self) -> float:
-        return generator_lr(self.optim_cfg, self.current_epoch)
+        return self.optim.generator_lr(self.current_epoch)
 
     def critic_lr(self, generator_lr: float) -> float:
-        """The critic follows the generator's schedule unless `optim.critic_lr` fixes it: a
-        WGAN-GP critic diverges (Wasserstein estimate in the hundreds) at rates ~1e-3."""
-        fixed = self.optim_cfg.get("critic_lr")
-        return generator_lr if fixed is None else float(fixed)
+        return self.optim.critic_lr_for(generator_lr)
 
     def on_train_epoch_start(self) -> None:
         lr = self.current_lr()
@@ -166,7 +153,7 @@ class IcGAN(L.LightningModule):
         d_fake = self._score(x, fake, c)
         gp, grad_norm = gradient_penalty(
             lambda output: self._score(x, output, c), real, fake,
-            float(self.loss_cfg["gp_lambda"]), str(self.loss_cfg["gp_interpolation"]),
+            self.loss.gp_lambda, self.loss.gp_interpolation,
         )
         loss_d = critic_loss(d_real, d_fake) + gp
         opt_d.zero_grad()
@@ -181,7 +168,7 @@ class IcGAN(L.LightningModule):
         logs: dict[str, torch.Tensor] = {}
         if self.adversarial:
             self.critic.requires_grad_(True)
-            for _ in range(int(self.loss_cfg["critic_steps"])):
+            for _ in range(self.loss.critic_steps):
                 logs.update(self._critic_step(batch, opt_d))
             # The generator step must not leave gradients in (or spend time on) the critic.
             self.critic.requires_grad_(False)

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from defonet.config import plain_mapping, spec_from_mapping
 from defonet.data.dataset import ConditionField, Sample, write_dataset
 from defonet.data.importers.physnet import tsdf_from_binary
 from defonet.errors import DataError, UserError
@@ -42,15 +43,31 @@ SPLITS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class ComsolOptions:
-    header_lines: int | None = 9  #: None: skip every leading line that starts with "%"
-    expect_resolution: int | None = 64  #: None accepts any cubic grid
-    undeformed_column: int | None = None
-    truncation_voxels: float = 3.0
+    """How to read an export; conf/source/comsol.yaml is the one home of every value
+    (`from_config`, `defaults`)."""
+
+    header_lines: int | None  #: None: skip every leading line that starts with "%"
+    expect_resolution: int | None  #: None accepts any cubic grid
+    undeformed_column: int | None
+    truncation_voxels: float
     #: used only when the conditions file has no `split` column
-    val_fraction: float = 0.1
-    test_fraction: float = 0.2
-    seed: int = 0
+    val_fraction: float
+    test_fraction: float
+    seed: int
     samples_per_shard: int = 64
+
+    @classmethod
+    def from_config(cls, source) -> ComsolOptions:
+        """From a `source` config node (conf/source/comsol.yaml); every option required."""
+        values = {k: v for k, v in plain_mapping(source).items() if k not in ("name", "conditions", "undeformed_path")}
+        return spec_from_mapping(cls, values, "source")
+
+    @classmethod
+    def defaults(cls) -> ComsolOptions:
+        """The options conf/source/comsol.yaml sets (for calls that pass none)."""
+        from defonet.config import compose
+
+        return cls.from_config(compose("import_dataset", ["source=comsol", "path=-", "out=-"]).source)
 
     def __post_init__(self) -> None:
         for name in ("val_fraction", "test_fraction"):
@@ -124,7 +141,7 @@ def _axis(coords: np.ndarray, axis: str, path: Path) -> tuple[float, float, int]
 
 def read_comsol_export(path: str | Path, options: ComsolOptions | None = None) -> ComsolExport:
     """Parse a regular-grid export; malformed rows or grids are one-line DataErrors."""
-    options = options or ComsolOptions()
+    options = options or ComsolOptions.defaults()
     path = Path(path)
     if not path.is_file():
         raise DataError(f"COMSOL export not found: {path}")
@@ -375,7 +392,7 @@ def import_comsol(
     overwrite: bool = False,
 ) -> Path:
     """One dataset from a sweep export: one sample per value column (but the undeformed one)."""
-    options = options or ComsolOptions()
+    options = options or ComsolOptions.defaults()
     export_path, conditions_path = Path(export_path), Path(conditions_path)
     export = read_comsol_export(export_path, options)
     undeformed, sample_columns = _undeformed(

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from defonet.config import plain_mapping, spec_from_mapping
 from defonet.data.dataset import ConditionField, Sample, write_dataset
 from defonet.data.importers.tfrecord import Feature, read_examples
 from defonet.errors import DataError, UserError
@@ -40,22 +41,40 @@ SPLITS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class PhysNetOptions:
-    resolution: int = 64
+    """How to read the files; conf/source/tfrecord.yaml is the one home of every value
+    (`from_config`, `defaults`)."""
+
+    resolution: int
     #: metres per voxel; the files carry none, so this only gives the grid a nominal size
-    pitch_m: float = 1.0 / 64
-    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    truncation_voxels: float = 3.0
+    pitch_m: float
+    origin_m: tuple[float, float, float]
+    truncation_voxels: float
     #: which feature gives the raw condition: "label" ([0, 1]) or "labelOrigin" (sweep levels)
-    condition_feature: str = "label"
+    condition_feature: str
     #: which label columns become condition fields: None = all (the raw condition as released),
     #: or e.g. (1, 2), the two the sweep varies (every value stays in meta["label"] regardless)
-    condition_columns: tuple[int, ...] | None = None
+    condition_columns: tuple[int, ...] | None
     #: share of each file's train samples moved to "val" (by `seed`); the test file stays test
-    val_fraction: float = 0.1
-    seed: int = 0
-    compression: str = "auto"
-    allow_unknown_keys: bool = False
+    val_fraction: float
+    seed: int
+    compression: str
+    allow_unknown_keys: bool
     samples_per_shard: int = 64
+
+    @classmethod
+    def from_config(cls, source) -> PhysNetOptions:
+        """From a `source` config node (conf/source/tfrecord.yaml); every option required."""
+        values = {k: v for k, v in plain_mapping(source).items() if k not in ("name", "split")}
+        if isinstance(values.get("condition_columns"), int):  # one column, written bare
+            values["condition_columns"] = [values["condition_columns"]]
+        return spec_from_mapping(cls, values, "source")
+
+    @classmethod
+    def defaults(cls) -> PhysNetOptions:
+        """The options conf/source/tfrecord.yaml sets (for calls that pass none)."""
+        from defonet.config import compose
+
+        return cls.from_config(compose("import_dataset", ["source=tfrecord", "path=-", "out=-"]).source)
 
     def __post_init__(self) -> None:
         if self.condition_feature not in ("label", "labelOrigin"):
@@ -366,7 +385,7 @@ def import_physnet(
     overwrite: bool = False,
 ) -> Path:
     """Read TFRecord files (each with its split) and write one dataset to `out_dir`."""
-    options = options or PhysNetOptions()
+    options = options or PhysNetOptions.defaults()
     records = read_physnet_records(inputs, options)
     names = [r.name for r in records]
     if len(set(names)) != len(names):  # label_name should be unique; fall back to file+record

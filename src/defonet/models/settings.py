@@ -1,0 +1,92 @@
+"""The IcGAN's loss weights and optimiser schedule as typed specs (conf/loss, conf/optim).
+
+Built once from the composed config and validated once, like `GeneratorSpec`; the YAML is the
+only home of their values (`defonet.config.spec_from_mapping` requires every key).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from defonet.config import require, spec_from_mapping
+from defonet.models.losses import INTERPOLATION
+
+
+@dataclass(frozen=True)
+class LossSpec:
+    name: str
+    #: weighted BCE: weight of occupied voxels (1 − alpha for empty ones)
+    alpha: float
+    #: generator total = beta · L_AE + (1 − beta) · L_gan; 1 = the autoencoder alone
+    beta: float
+    tsdf_weight: float
+    tsdf_band_weight: float
+    tsdf_change_weight: float
+    gp_lambda: float
+    gp_interpolation: str
+    critic_steps: int
+    gan_normalise: bool
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "beta"):
+            value = getattr(self, name)
+            require(0.0 <= value <= 1.0, f"loss.{name}={value} must lie in [0, 1]")
+        require(self.gp_lambda >= 0, f"loss.gp_lambda={self.gp_lambda} must be >= 0")
+        require(self.tsdf_weight >= 0, f"loss.tsdf_weight={self.tsdf_weight} must be >= 0")
+        for name in ("tsdf_band_weight", "tsdf_change_weight"):
+            value = getattr(self, name)
+            require(value > 0, f"loss.{name}={value} must be > 0")
+        require(self.critic_steps >= 1, f"loss.critic_steps={self.critic_steps} must be >= 1")
+        require(self.gp_interpolation in INTERPOLATION,
+                f"loss.gp_interpolation={self.gp_interpolation!r} is not one of "
+                f"{list(INTERPOLATION)}")
+
+    @property
+    def adversarial(self) -> bool:
+        return self.beta < 1.0
+
+    @classmethod
+    def from_config(cls, loss_cfg: Mapping) -> LossSpec:
+        return spec_from_mapping(cls, loss_cfg, "loss")
+
+
+@dataclass(frozen=True)
+class OptimSpec:
+    lr_initial: float
+    lr_initial_epochs: int
+    #: per-epoch factor on `lr` after the initial epochs (1 = constant)
+    lr_gamma: float
+    lr: float
+    beta1: float
+    beta2: float
+    #: None = the critic follows the generator's schedule
+    critic_lr: float | None
+
+    def __post_init__(self) -> None:
+        for name in ("lr", "lr_initial"):
+            require(getattr(self, name) > 0, f"optim.{name}={getattr(self, name)} must be > 0")
+        for name in ("beta1", "beta2"):
+            value = getattr(self, name)
+            require(0.0 <= value < 1.0, f"optim.{name}={value} must lie in [0, 1)")
+        require(self.lr_initial_epochs >= 0, "optim.lr_initial_epochs must be >= 0")
+        require(0.0 < self.lr_gamma <= 1.0, f"optim.lr_gamma={self.lr_gamma} must lie in (0, 1]")
+        if self.critic_lr is not None:
+            require(self.critic_lr > 0, f"optim.critic_lr={self.critic_lr} must be > 0")
+
+    def generator_lr(self, epoch: int) -> float:
+        """The generator's rate in `epoch` (0-based): `lr_initial` for `lr_initial_epochs`
+        epochs, then `lr · lr_gamma^(epochs since)`. Exponential decay needs no epoch count,
+        so it suits wall-clock-capped runs."""
+        if epoch < self.lr_initial_epochs:
+            return self.lr_initial
+        return self.lr * self.lr_gamma ** (epoch - self.lr_initial_epochs)
+
+    def critic_lr_for(self, generator_lr: float) -> float:
+        """The critic follows the generator unless `critic_lr` fixes it: a WGAN-GP critic
+        diverges (Wasserstein estimate in the hundreds) at rates ~1e-3."""
+        return generator_lr if self.critic_lr is None else self.critic_lr
+
+    @classmethod
+    def from_config(cls, optim_cfg: Mapping) -> OptimSpec:
+        return spec_from_mapping(cls, optim_cfg, "optim")
