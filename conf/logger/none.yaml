@@ -4,3 +4,4 @@ tracking_uri: null
 artifact_location: null
 experiment_name: null
 run_name: null
+register_model: false

@@ -37,8 +37,10 @@ def _non_negative(text: str) -> float:
 
 
 def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) -> None:
-    cmd.add_argument("--checkpoint", type=Path, required=required,
-                     help="generator checkpoint (generator.pt)")
+    cmd.add_argument("--checkpoint", type=str, required=required,
+                     help="generator checkpoint: a generator.pt, or an MLflow model URI "
+                          "(models:/defonet-bridge@best, models:/defonet-bridge/latest, "
+                          "runs:/<run id>) in $MLFLOW_TRACKING_URI")
     cmd.add_argument("--depth", type=Path, required=required,
                      help="depth image: 16-bit PNG in mm or .npy in metres")
     cmd.add_argument("--camera", type=Path, required=required,
@@ -48,7 +50,7 @@ def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) ->
     cmd.add_argument("--wheel", choices=("castor", "side"),
                      help="condition on one wheel's load (foam models) instead of the full weight")
     cmd.add_argument("--clearance-m", type=_finite, default=None,
-                     help="robot ground clearance (default: Turtlebot 2, 0.015 m)")
+                     help="robot ground clearance in m (default: the Turtlebot 2's, paper §IV-A)")
     cmd.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                      help="network precision on CPU (auto: bf16 where the CPU has native bf16 "
                           "units, AMX or AVX512-BF16, else fp32)")

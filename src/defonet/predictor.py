@@ -218,6 +218,14 @@ def resolve_precision(precision: str) -> str:
     return precision
 
 
+def _tracking_uri() -> str:
+    import os
+
+    from defonet.tracking import DEFAULT_TRACKING_URI
+
+    return os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
+
+
 class Predictor:
     """A loaded generator plus the depth path and the safety check around it.
 
@@ -241,7 +249,16 @@ class Predictor:
                         clearance_m: float = TURTLEBOT2_CLEARANCE_M,
                         precision: str = "auto") -> Predictor:
         from defonet.models.checkpoint import load_generator
+        from defonet.registry import checkpoint_from_uri, is_model_uri
 
+        if is_model_uri(path):  # a registry version or run: fetched, loaded as a file, removed
+            import tempfile
+
+            with tempfile.TemporaryDirectory(prefix="defonet-model-") as folder:
+                fetched = checkpoint_from_uri(str(path), _tracking_uri(), Path(folder))
+                return cls(load_generator(fetched, expect_model=expect_model,
+                                          expect_grid=expect_grid),
+                           clearance_m=clearance_m, precision=precision)
         path = Path(path)
         if not path.is_file():
             raise UserError(f"checkpoint not found: {path}")

@@ -38,7 +38,7 @@ from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
-from defonet.models.losses import INTERPOLATION
+from defonet.models.settings import LossSpec, OptimSpec
 
 GENERATOR_FILE = "generator.pt"
 METRICS_FILE = "train_metrics.json"
@@ -62,10 +62,9 @@ class TrainResult:
 # -- config validation -----------------------------------------------------------------------
 # Values the checks below convert with float()/int(): a word where a number belongs must name
 # its key, not raise a bare ValueError.
-_FLOAT_KEYS = ("loss.alpha", "loss.beta", "loss.gp_lambda", "loss.tsdf_weight",
-               "optim.lr", "optim.lr_initial", "optim.lr_gamma", "optim.beta1", "optim.beta2")
-_INT_KEYS = ("loss.critic_steps", "trainer.max_epochs", "data.batch_size", "seed",
-             "optim.lr_initial_epochs")
+# (The loss and optimiser values are typed by their specs, defonet.models.settings.)
+_FLOAT_KEYS: tuple[str, ...] = ()
+_INT_KEYS = ("trainer.max_epochs", "data.batch_size", "seed")
 
 
 _ABSENT = object()
@@ -85,19 +84,9 @@ def _require_numbers(cfg: DictConfig) -> None:
 def validate_config(cfg: DictConfig) -> None:
     """Every value a user can get wrong, checked before any work starts (one-line errors)."""
     _require_numbers(cfg)
-    loss = cfg.loss
-    for name in ("alpha", "beta"):
-        value = float(loss[name])
-        require(0.0 <= value <= 1.0, f"loss.{name}={value} must lie in [0, 1]")
-    require(float(loss.gp_lambda) >= 0, f"loss.gp_lambda={loss.gp_lambda} must be >= 0")
-    require(float(loss.tsdf_weight) >= 0, f"loss.tsdf_weight={loss.tsdf_weight} must be >= 0")
-    band = float(loss.get("tsdf_band_weight", 1.0))
-    require(band > 0, f"loss.tsdf_band_weight={band} must be > 0")
-    change = float(loss.get("tsdf_change_weight", 1.0))
-    require(change > 0, f"loss.tsdf_change_weight={change} must be > 0")
-    require(int(loss.critic_steps) >= 1, f"loss.critic_steps={loss.critic_steps} must be >= 1")
-    require(loss.gp_interpolation in INTERPOLATION,
-            f"loss.gp_interpolation={loss.gp_interpolation!r} is not one of {list(INTERPOLATION)}")
+    # Building the specs checks every loss and optimiser value (and that none is missing).
+    LossSpec.from_config(OmegaConf.to_container(cfg.loss, resolve=True))
+    OptimSpec.from_config(OmegaConf.to_container(cfg.optim, resolve=True))
     require(cfg.condition.kind in KINDS,
             f"condition.kind={cfg.condition.kind!r} is not one of {list(KINDS)}")
     if cfg.condition.get("bins") is not None:
@@ -105,16 +94,6 @@ def validate_config(cfg: DictConfig) -> None:
         require(int(cfg.condition.bins) >= least,
                 f"condition.bins={cfg.condition.bins} must be >= {least} for "
                 f"condition.kind={cfg.condition.kind}")
-    optim = cfg.optim
-    for name in ("lr", "lr_initial"):
-        require(float(optim[name]) > 0, f"optim.{name}={optim[name]} must be > 0")
-    for name in ("beta1", "beta2"):
-        require(0.0 <= float(optim[name]) < 1.0, f"optim.{name}={optim[name]} must lie in [0, 1)")
-    require(int(optim.lr_initial_epochs) >= 0, "optim.lr_initial_epochs must be >= 0")
-    gamma = float(optim.get("lr_gamma", 1.0))
-    require(0.0 < gamma <= 1.0, f"optim.lr_gamma={gamma} must lie in (0, 1]")
-    if optim.get("critic_lr") is not None:
-        require(float(optim.critic_lr) > 0, f"optim.critic_lr={optim.critic_lr} must be > 0")
     require(int(cfg.data.batch_size) >= 1, f"data.batch_size={cfg.data.batch_size} must be >= 1")
     require(int(cfg.trainer.max_epochs) >= 1, f"trainer.max_epochs={cfg.trainer.max_epochs} must be >= 1")
     require(int(cfg.image_every_n_epochs) >= 0, "image_every_n_epochs must be >= 0")
@@ -460,6 +439,15 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     metrics["samples_per_s"] = export.samples_per_s
     if logger is not None and trainer.is_global_zero:
         _log_artifacts(logger, model_dir)
+        if cfg.logger.register_model and (model_dir / GENERATOR_FILE).is_file():
+            from defonet.registry import log_and_register
+
+            registered = log_and_register(str(cfg.logger.tracking_uri), run_id,
+                                          model_dir / GENERATOR_FILE, str(cfg.scenario),
+                                          monitor, mode, float(export.best))
+            print(f"{cfg.experiment_name}: registered {registered.name} version "
+                  f"{registered.version}{' (now @best)' if registered.best else ''}",
+                  file=sys.stderr, flush=True)
     return TrainResult(monitor_value=float(export.best), checkpoint_path=model_dir / GENERATOR_FILE,
                        run_id=run_id, metrics=metrics)
 

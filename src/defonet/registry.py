@@ -1,0 +1,162 @@
+"""Trained generators as MLflow models: logged with a signature, registered per experiment
+(`defonet-<scenario>`), and loaded back from `models:/…` or `runs:/…` URIs.
+
+The MLflow model is a pyfunc whose one artifact is the exported `generator.pt` (weights, model
+description and condition encoder; see defonet.models.checkpoint), not `mlflow.pytorch`'s
+pickled module: unpickling runs arbitrary code, and a URI must load with the same safety as a
+file. Loading a URI downloads the artifact and opens it with `load_generator`
+(`weights_only`), so every check a file gets, a registry version gets too.
+
+Each training registers a new version; the alias `best` points at the version whose run has
+the best monitored validation value, so `models:/defonet-bridge@best` is "compare in the UI,
+then take the best" without a file path, and `models:/defonet-bridge/latest` the newest.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from defonet.errors import UserError, one_line
+
+#: The artifact path of the MLflow model inside its run.
+MODEL_ARTIFACT = "generator_model"
+#: The checkpoint's key among the pyfunc model's artifacts.
+CHECKPOINT_ARTIFACT = "generator"
+BEST_ALIAS = "best"
+URI_SCHEMES = ("models:/", "runs:/")
+
+
+def registered_name(scenario: str) -> str:
+    return f"defonet-{scenario}"
+
+
+def is_model_uri(text: str | Path) -> bool:
+    return str(text).startswith(URI_SCHEMES)
+
+
+def _python_model_class():
+    """The pyfunc wrapper, defined on first use so importing this module needs no MLflow."""
+    import mlflow.pyfunc
+
+    class DefonetGenerator(mlflow.pyfunc.PythonModel):
+        """predict({"occupancy": (B, R, R, R) input grids, "condition": (B, n_fields) raw
+        condition rows}) → the primary output (B, R, R, R): TSDF (voxels) or occupancy."""
+
+        def load_context(self, context):
+            from defonet.models.checkpoint import load_generator
+
+            self.loaded = load_generator(context.artifacts[CHECKPOINT_ARTIFACT])
+
+        def predict(self, context, model_input, params=None):
+            grids = np.asarray(model_input["occupancy"]) > 0.5
+            return self.loaded.predict(grids, np.asarray(model_input["condition"], np.float64))
+
+    return DefonetGenerator
+
+
+def signature(resolution: int, n_condition_fields: int):
+    """Input grid + raw condition → the primary output, all float tensors."""
+    from mlflow.models import ModelSignature
+    from mlflow.types.schema import Schema, TensorSpec
+
+    grid = (-1, resolution, resolution, resolution)
+    return ModelSignature(
+        inputs=Schema([TensorSpec(np.dtype(np.float32), grid, "occupancy"),
+                       TensorSpec(np.dtype(np.float64), (-1, n_condition_fields), "condition")]),
+        outputs=Schema([TensorSpec(np.dtype(np.float32), grid, "output")]))
+
+
+@dataclass(frozen=True)
+class Registered:
+    name: str
+    version: str
+    #: whether this version now holds the `best` alias
+    best: bool
+
+
+def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, scenario: str,
+                     monitor: str, mode: str, value: float) -> Registered:
+    """Log `checkpoint` as the run's MLflow model, register it as a new version of
+    `defonet-<scenario>` and move the `best` alias to it if its `monitor` value beats the
+    current best's (`mode` min or max)."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from defonet import __version__
+    from defonet.models.checkpoint import load_generator
+
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    loaded = load_generator(checkpoint)
+    mlflow.set_tracking_uri(tracking_uri)
+    client = MlflowClient(tracking_uri)
+    name = registered_name(scenario)
+    with mlflow.start_run(run_id=run_id):
+        info = mlflow.pyfunc.log_model(
+            name=MODEL_ARTIFACT, python_model=_python_model_class()(),
+            artifacts={CHECKPOINT_ARTIFACT: str(checkpoint)},
+            signature=signature(loaded.grid.resolution, len(loaded.condition_fields)),
+            # Stated, not inferred: inference imports the model in a subprocess (slow).
+            pip_requirements=[f"defonet=={__version__}"],
+            metadata={"monitor": monitor, "monitor_value": float(value), "scenario": scenario})
+    try:
+        client.get_registered_model(name)
+    except Exception:  # noqa: BLE001 - MLflow raises its own type for "does not exist"
+        client.create_registered_model(name, description=f"defonet generators for {scenario}")
+    version = client.create_model_version(name, info.model_uri, run_id=run_id,
+                                          tags={"monitor": monitor, "monitor_value": str(value)})
+    best = _is_better(client, name, value, mode)
+    if best:
+        client.set_registered_model_alias(name, BEST_ALIAS, version.version)
+    return Registered(name, str(version.version), best)
+
+
+def _is_better(client, name: str, value: float, mode: str) -> bool:
+    try:
+        current = client.get_model_version_by_alias(name, BEST_ALIAS)
+    except Exception:  # noqa: BLE001 - no alias yet
+        return True
+    try:
+        previous = float(current.tags.get("monitor_value"))
+    except (TypeError, ValueError):
+        return True
+    return value < previous if mode == "min" else value > previous
+
+
+def _require_existing_store(uri: str, store: str) -> None:
+    """Reading a model must not create a store: MLflow makes an empty sqlite file on first use."""
+    if store.startswith("sqlite:///"):
+        database = store[len("sqlite:///"):]
+        if database not in ("", ":memory:") and not Path(database).is_file():
+            raise UserError(f"model {uri}: no MLflow store at {store} "
+                            "(set MLFLOW_TRACKING_URI to the store that holds it)")
+
+
+def checkpoint_from_uri(uri: str, tracking_uri: str | None, folder: Path) -> Path:
+    """Download the `generator.pt` behind a `models:/…` or `runs:/…` URI into `folder` and
+    return its path; an unknown model, version or run is one `UserError` line."""
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    try:
+        import mlflow
+    except ImportError:
+        raise UserError(f"{uri}: loading a model URI needs MLflow (pip install mlflow)") from None
+    import logging
+
+    logging.getLogger("mlflow").setLevel(logging.WARNING)  # store set-up chatter on stderr
+    store = tracking_uri or mlflow.get_tracking_uri()
+    _require_existing_store(uri, store)
+    mlflow.set_tracking_uri(store)
+    if uri.startswith("runs:/") and uri.rstrip("/").count("/") == 1:
+        uri = f"{uri.rstrip('/')}/{MODEL_ARTIFACT}"  # a bare run: its generator model
+    try:
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(folder)))
+    except Exception as exc:  # noqa: BLE001 - MLflow's own errors name what is missing
+        raise UserError(f"model {uri} could not be loaded from {mlflow.get_tracking_uri()}: "
+                        f"{one_line(exc)[:200]}") from None
+    found = sorted(local.rglob("generator.pt")) if local.is_dir() else [local]
+    if not found or not found[0].is_file():
+        raise UserError(f"model {uri} holds no generator.pt (not a defonet model)")
+    return found[0]

@@ -1,0 +1,110 @@
+"""Trained generators in the MLflow model registry: each training registers a version of
+`defonet-<scenario>` with a signature, `@best` follows the best validation value, and
+`defonet predict --checkpoint models:/…` loads a version with the same checks as a file."""
+
+from __future__ import annotations
+
+import json
+
+import mlflow
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from defonet.config import compose
+from defonet.errors import UserError
+from defonet.predictor import Predictor
+from defonet.registry import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
+from defonet.training import train
+from factories import make_dataset, tiny_train_overrides
+from test_predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    return uri
+
+
+def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path, store):
+    dataset = make_dataset(tmp_path / "data", n_train=8, n_val=4)
+    results = []
+    for seed in (0, 1):
+        cfg = compose("train", tiny_train_overrides(
+            dataset, tmp_path, "trainer.max_epochs=1", f"seed={seed}",
+            f"paths.model_dir={tmp_path / f'model{seed}'}", f"logger.tracking_uri={store}"))
+        results.append(train(cfg))
+    client = MlflowClient(store)
+    versions = sorted(client.search_model_versions("name='defonet-bridge'"),
+                      key=lambda v: int(v.version))
+    assert [v.run_id for v in versions] == [r.run_id for r in results]
+    best_run = min(results, key=lambda r: r.monitor_value).run_id
+    assert client.get_model_version_by_alias("defonet-bridge", BEST_ALIAS).run_id == best_run
+    # The logged model carries the signature: input grid + raw condition -> the output grid.
+    info = mlflow.models.get_model_info(f"runs:/{results[0].run_id}/{MODEL_ARTIFACT}")
+    inputs = {spec.name: spec.shape for spec in info.signature.inputs.inputs}
+    assert inputs == {"occupancy": (-1, 16, 16, 16), "condition": (-1, 3)}
+    # A registry version loads as exactly the file that run exported.
+    grids = np.zeros((1, 16, 16, 16), bool)
+    grids[2:14, 4:12, 7] = True
+    raw = np.array([[0, 80.0, 0.12]])
+    from_registry = Predictor.from_checkpoint(f"models:/defonet-bridge/{versions[1].version}")
+    from_file = Predictor.from_checkpoint(results[1].checkpoint_path)
+    assert np.array_equal(from_registry.loaded.predict(grids, raw),
+                          from_file.loaded.predict(grids, raw))
+
+
+def test_predict_cli_takes_a_model_uri_like_a_file(tmp_path, store, capsys):
+    png, cam = write_view(tmp_path)
+    checkpoint = tiny_checkpoint(tmp_path / "generator.pt")
+    run_id = _empty_run(store)
+    registered = log_and_register(store, run_id, checkpoint, "bridge",
+                                  "val/deflection_error_vox", "min", 0.5)
+    assert registered.best and registered.version == "1"
+
+    def predict(source, out):
+        return run_cli(["predict", "--checkpoint", source, "--depth", png, "--camera", cam,
+                        "--material", "plywood", "--payload-kg", "5", "--load-position-m",
+                        "0.3", "--roi", *roi_flat(), "--json", out], capsys)
+
+    for source in ("models:/defonet-bridge@best", "models:/defonet-bridge/latest",
+                   f"runs:/{run_id}"):
+        code, _, err = predict(source, tmp_path / "uri.json")
+        assert code == 0, err
+        code, _, err = predict(checkpoint, tmp_path / "file.json")
+        by_uri = json.loads((tmp_path / "uri.json").read_text())
+        by_file = json.loads((tmp_path / "file.json").read_text())
+        assert {k: v for k, v in by_uri.items() if k not in ("checkpoint", "timings_ms")} == {
+            k: v for k, v in by_file.items() if k not in ("checkpoint", "timings_ms")}
+
+
+@pytest.mark.parametrize("uri", ["models:/defonet-nope/latest", "models:/defonet-bridge/7",
+                                 "runs:/0123456789abcdef"])
+def test_an_unknown_model_uri_is_one_line(tmp_path, store, capsys, uri):
+    png, cam = write_view(tmp_path)
+    log_and_register(store, _empty_run(store), tiny_checkpoint(tmp_path / "generator.pt"),
+                     "bridge", "val/deflection_error_vox", "min", 0.5)
+    capsys.readouterr()  # the set-up's own output
+    code, out, err = run_cli(["predict", "--checkpoint", uri, "--depth", png, "--camera", cam,
+                              "--material", "plywood", "--payload-kg", "5",
+                              "--load-position-m", "0.3", "--roi", *roi_flat(),
+                              "--json", tmp_path / "out.json"], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and uri.split("/")[1] in err
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_a_model_uri_against_a_missing_store_creates_none(tmp_path, monkeypatch, capsys):
+    store = tmp_path / "absent.db"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{store}")
+    with pytest.raises(UserError, match="no MLflow store"):
+        Predictor.from_checkpoint("models:/defonet-bridge@best")
+    assert not store.exists()
+
+
+def _empty_run(store: str) -> str:
+    mlflow.set_tracking_uri(store)
+    mlflow.set_experiment("defonet-bridge")
+    with mlflow.start_run() as run:
+        return run.info.run_id
