@@ -127,3 +127,11 @@ plots:
   - reports/eval/generalisation/plots/profiles.csv:
       x: x_m
       y: [predicted_m, fem_m]
+  # The rendered figures too, so `dvc plots show` (and `dvc plots diff` across commits or
+  # `dvc exp` runs) puts them beside the curves.
+  - reports/eval/bridge/plots/profiles.png
+  - reports/eval/foam/plots/profiles.png
+  - reports/eval/generalisation/plots/profiles.png
+  - reports/eval/bridge/plots/training_curves.png
+  - reports/eval/foam/plots/training_curves.png
+  - reports/eval/generalisation/plots/training_curves.png

@@ -205,3 +205,21 @@ def test_a_missing_unknown_or_mistyped_spec_key_is_one_line(override, culprit):
     with pytest.raises(ConfigError) as error:
         validate_config(cfg)
     assert culprit in str(error.value)
+
+
+def test_the_progress_bar_shows_on_a_terminal_only(monkeypatch):
+    import io
+
+    from defonet.training import _progress_bar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr("sys.stderr", io.StringIO())
+    assert _progress_bar("auto") is False  # a log file keeps the one line per epoch
+    monkeypatch.setattr("sys.stderr", Terminal())
+    assert _progress_bar("auto") is True and _progress_bar(False) is False
+    assert compose("train", []).trainer.enable_progress_bar == "auto"
+    with pytest.raises(ConfigError, match="enable_progress_bar"):
+        _progress_bar("sometimes")

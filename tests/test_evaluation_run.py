@@ -101,9 +101,14 @@ def oracle(dataset, kind="tsdf"):
 
 
 def test_a_perfect_model_scores_the_target_bound_and_beats_no_deformation(bridge_dataset):
-    result = report.evaluate_dataset(bridge_dataset, [oracle(bridge_dataset)], batch_size=3)
+    seen = []
+    result = report.evaluate_dataset(bridge_dataset, [oracle(bridge_dataset)], batch_size=3,
+                                     progress=lambda done, total: seen.append((done, total)))
     n_test = len(bridge_dataset.indices("test"))
     assert result.n_samples == n_test
+    # Progress after every batch, ending at all samples scored.
+    assert [done for done, _ in seen] == sorted({min(n_test, k) for k in range(3, n_test + 3, 3)})
+    assert {total for _, total in seen} == {n_test}
     assert {len(rows) for rows in result.rows.values()} == {n_test}
     summaries = report.method_summaries(result)
     gan, still, beam, bound = (summaries[k] for k in (

@@ -32,6 +32,8 @@ TINY_DATASETS = {
 }
 TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}
 TINY_TRAIN = "model.resolution=16 data.batch_size=4 image_every_n_epochs=0"
+# Fewer plotted cases: each figure costs seconds to draw, the count does not change the code path.
+TINY_EVALUATE = "evaluate.profile_cases=2 evaluate.render_cases=1"
 
 
 def _tiny_params(physnet_path: Path) -> dict:
@@ -52,8 +54,10 @@ def _tiny_params(physnet_path: Path) -> dict:
                                            "max_epochs": 2, "overrides": ""}
     params["evaluations"]["physnet"] = {"overrides": ""}
     for entry in params["experiments"].values():
-        entry["max_epochs"] = 2
+        entry["max_epochs"] = 1
         entry["overrides"] = TINY_TRAIN
+    for entry in params["evaluations"].values():
+        entry["overrides"] = TINY_EVALUATE
     return params
 
 
@@ -103,6 +107,16 @@ def test_imported_data_goes_through_import_train_evaluate(pipeline):
 
 
 @pytest.mark.e2e
+def test_every_training_registers_its_generator_in_the_model_registry(pipeline):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{pipeline / 'mlflow.db'}")
+    names = {model.name for model in client.search_registered_models()}
+    assert {"defonet-bridge", "defonet-bridge_ae", "defonet-foam", "defonet-physnet"} <= names
+    assert client.get_model_version_by_alias("defonet-foam", "best").version == "1"
+
+
+@pytest.mark.e2e
 def test_metrics_hold_the_paper_quantities(pipeline):
     bridge = json.loads((pipeline / "reports/eval/bridge/metrics.json").read_text())
     flat = json.dumps(bridge)
@@ -130,7 +144,7 @@ def test_a_training_parameter_invalidates_only_downstream_stages(pipeline):
     params_path = pipeline / "params.yaml"
     original = params_path.read_text()
     params = yaml.safe_load(original)
-    params["experiments"]["bridge"]["max_epochs"] = 3
+    params["experiments"]["bridge"]["max_epochs"] = 2
     params_path.write_text(yaml.safe_dump(params, sort_keys=False))
     try:
         status = _run([str(BIN / "dvc"), "status", "--json"], pipeline, env)

@@ -12,5 +12,6 @@ log_every_n_steps: 10
 check_val_every_n_epoch: 1
 limit_train_batches: null
 limit_val_batches: null
-enable_progress_bar: false
+# Lightning's progress bar: auto = when stderr is a terminal (logs keep the per-epoch line only).
+enable_progress_bar: auto
 enable_model_summary: false

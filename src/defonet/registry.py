@@ -1,5 +1,6 @@
 """Trained generators as MLflow models: logged with a signature, registered per experiment
-(`defonet-<scenario>`), and loaded back from `models:/…` or `runs:/…` URIs.
+(`defonet-<experiment_name>`: `defonet-bridge`, its baseline `defonet-bridge_ae`), and loaded
+back from `models:/…` or `runs:/…` URIs.
 
 The MLflow model is a pyfunc whose one artifact is the exported `generator.pt` (weights, model
 description and condition encoder; see defonet.models.checkpoint), not `mlflow.pytorch`'s
@@ -30,8 +31,8 @@ BEST_ALIAS = "best"
 URI_SCHEMES = ("models:/", "runs:/")
 
 
-def registered_name(scenario: str) -> str:
-    return f"defonet-{scenario}"
+def registered_name(experiment: str) -> str:
+    return f"defonet-{experiment}"
 
 
 def is_model_uri(text: str | Path) -> bool:
@@ -78,10 +79,10 @@ class Registered:
     best: bool
 
 
-def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, scenario: str,
+def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experiment: str,
                      monitor: str, mode: str, value: float) -> Registered:
     """Log `checkpoint` as the run's MLflow model, register it as a new version of
-    `defonet-<scenario>` and move the `best` alias to it if its `monitor` value beats the
+    `defonet-<experiment>` and move the `best` alias to it if its `monitor` value beats the
     current best's (`mode` min or max)."""
     import mlflow
     from mlflow.tracking import MlflowClient
@@ -93,7 +94,7 @@ def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, scenario:
     loaded = load_generator(checkpoint)
     mlflow.set_tracking_uri(tracking_uri)
     client = MlflowClient(tracking_uri)
-    name = registered_name(scenario)
+    name = registered_name(experiment)
     with mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
             name=MODEL_ARTIFACT, python_model=_python_model_class()(),
@@ -101,11 +102,11 @@ def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, scenario:
             signature=signature(loaded.grid.resolution, len(loaded.condition_fields)),
             # Stated, not inferred: inference imports the model in a subprocess (slow).
             pip_requirements=[f"defonet=={__version__}"],
-            metadata={"monitor": monitor, "monitor_value": float(value), "scenario": scenario})
+            metadata={"monitor": monitor, "monitor_value": float(value), "experiment": experiment})
     try:
         client.get_registered_model(name)
     except Exception:  # noqa: BLE001 - MLflow raises its own type for "does not exist"
-        client.create_registered_model(name, description=f"defonet generators for {scenario}")
+        client.create_registered_model(name, description=f"defonet generators of experiment {experiment}")
     version = client.create_model_version(name, info.model_uri, run_id=run_id,
                                           tags={"monitor": monitor, "monitor_value": str(value)})
     best = _is_better(client, name, value, mode)

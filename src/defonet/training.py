@@ -194,8 +194,10 @@ def _floats(metrics: dict) -> dict[str, float]:
 # -- callbacks -------------------------------------------------------------------------------
 class GeneratorExport(Callback):
     """On every validation that improves the monitored metric, write `generator.pt`; after
-    every epoch rewrite `train_metrics.json`. Its state travels in Lightning checkpoints, so a resumed run
-    only replaces the exported generator when it really beats the earlier best."""
+    every epoch rewrite `train_metrics.json` (best, last and the per-epoch history, which the
+    evaluation plots as training curves without querying MLflow). Its state travels in
+    Lightning checkpoints, so a resumed run only replaces the exported generator when it really
+    beats the earlier best, and keeps the history of the epochs before the interruption."""
 
     def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
                  dataset_hash: str, monitor: str = MONITOR, mode: str = "min"):
@@ -210,17 +212,19 @@ class GeneratorExport(Callback):
         self.best_metrics: dict = {}
         self.samples_per_s: float | None = None
         self.train_seconds = 0.0
+        self.history: list[dict] = []
         self._epoch_started = 0.0
 
     def state_dict(self) -> dict:
         return {"best": self.best, "best_epoch": self.best_epoch, "best_metrics": self.best_metrics,
-                "train_seconds": self.train_seconds}
+                "train_seconds": self.train_seconds, "history": self.history}
 
     def load_state_dict(self, state: dict) -> None:
         self.best = float(state["best"])
         self.best_epoch = int(state["best_epoch"])
         self.best_metrics = dict(state["best_metrics"])
         self.train_seconds = float(state.get("train_seconds", 0.0))
+        self.history = list(state.get("history", []))  # absent in checkpoints from before it
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
         self._epoch_started = time.perf_counter()
@@ -235,8 +239,11 @@ class GeneratorExport(Callback):
             trainer.logger.log_metrics({"train/samples_per_s": self.samples_per_s},
                                        step=trainer.current_epoch)
         # Here (after this epoch's validation) train/* and val/* are both the current epoch's.
+        metrics = _floats(trainer.callback_metrics)
+        self.history = [h for h in self.history if h["epoch"] != trainer.current_epoch]
+        self.history.append({"epoch": trainer.current_epoch, **metrics})
         if trainer.is_global_zero:
-            self._write_metrics(trainer.current_epoch, _floats(trainer.callback_metrics))
+            self._write_metrics(trainer.current_epoch, metrics)
 
     def on_validation_end(self, trainer, pl_module) -> None:
         if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
@@ -271,6 +278,7 @@ class GeneratorExport(Callback):
             "samples_per_s": self.samples_per_s,
             "best": self.best_metrics,
             "last": metrics,
+            "history": self.history,
         }
         _atomic_write_text(self.model_dir / METRICS_FILE,
                            json.dumps(report, indent=1, sort_keys=True) + "\n")
@@ -340,6 +348,15 @@ class PredictionImages(Callback):
 
 
 # -- the entry point ------------------------------------------------------------------------
+def _progress_bar(setting) -> bool:
+    """`auto`: Lightning's bar only on a terminal; a log file keeps the one line per epoch."""
+    if setting == "auto":
+        return sys.stderr.isatty()
+    if not isinstance(setting, bool):
+        raise ConfigError(f"trainer.enable_progress_bar={setting!r} is not true, false or auto")
+    return setting
+
+
 def _trainer_kwargs(cfg: DictConfig) -> dict:
     t = cfg.trainer
     kwargs = dict(
@@ -348,7 +365,7 @@ def _trainer_kwargs(cfg: DictConfig) -> dict:
         deterministic=bool(t.deterministic), precision=t.get("precision", 32),
         log_every_n_steps=int(t.get("log_every_n_steps", 10)),
         check_val_every_n_epoch=int(t.get("check_val_every_n_epoch", 1)),
-        enable_progress_bar=bool(t.get("enable_progress_bar", False)),
+        enable_progress_bar=_progress_bar(t.enable_progress_bar),
         enable_model_summary=bool(t.get("enable_model_summary", False)),
         num_sanity_val_steps=0,
     )
@@ -443,7 +460,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
             from defonet.registry import log_and_register
 
             registered = log_and_register(str(cfg.logger.tracking_uri), run_id,
-                                          model_dir / GENERATOR_FILE, str(cfg.scenario),
+                                          model_dir / GENERATOR_FILE, str(cfg.experiment_name),
                                           monitor, mode, float(export.best))
             print(f"{cfg.experiment_name}: registered {registered.name} version "
                   f"{registered.version}{' (now @best)' if registered.best else ''}",

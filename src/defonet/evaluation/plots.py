@@ -178,12 +178,20 @@ def _number(value) -> float | None:
     return number if math.isfinite(number) else None
 
 
+#: The curves the training-curves figure shows when the history has them (the losses, the
+#: critic's health and the validation scores); every other series stays in train_metrics.json
+#: and MLflow. Each panel costs ~0.15 s to draw on a 2-core CPU, and the history has ~20.
+CURVES = ("train/loss_ae", "train/loss_g", "train/loss_d", "train/wasserstein", "train/gp",
+          "train/lr", "val/loss_ae", "val/iou", "val/deflection_error_vox")
+
+
 def plot_training_curves(path: Path, history: dict[str, list[tuple[float, float]]]) -> bool:
-    """One panel per metric; returns False (and writes nothing) if there is no history."""
+    """One panel per metric of CURVES (all metrics if none of those is there); returns False
+    (and writes nothing) if there is no history."""
     if not history:
         return False
     plt = _pyplot()
-    names = sorted(history)
+    names = [name for name in CURVES if name in history] or sorted(history)
     columns = min(3, len(names))
     rows = math.ceil(len(names) / columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.0 * columns, 2.8 * rows), squeeze=False)

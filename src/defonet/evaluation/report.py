@@ -113,8 +113,10 @@ def _fem_profile_m(meta: dict, x_m: np.ndarray) -> np.ndarray | None:
 
 def evaluate_dataset(dataset: Dataset, methods: Sequence[GridMethod], split: str = "test",
                      batch_size: int = 8, n_profiles: int = 12, n_renders: int = 4,
-                     reference_kind: str | None = None) -> Evaluation:
-    """Score every grid method and the baselines on one split of a dataset."""
+                     reference_kind: str | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> Evaluation:
+    """Score every grid method and the baselines on one split of a dataset; `progress(done,
+    total)` is called after each batch."""
     indices = dataset.indices(split)
     if not indices:
         raise DataError(f"dataset {dataset.root} has no {split!r} samples to evaluate")
@@ -138,6 +140,8 @@ def evaluate_dataset(dataset: Dataset, methods: Sequence[GridMethod], split: str
             _score_sample(result, dataset.samples_meta[index], arrays[offset], methods,
                           {n: o[offset] for n, o in outputs.items()}, grid, kind,
                           n_profiles, n_renders)
+        if progress is not None:
+            progress(start + len(batch), len(indices))
     for name in result.predict_seconds:
         result.predict_seconds[name] /= len(indices)
     return result
@@ -503,6 +507,19 @@ def _load_methods(checkpoint: Path, ae_checkpoint: Path | None, grid):
     return gan, methods
 
 
+def _progress_line(experiment: str, split: str) -> Callable[[int, int], None]:
+    """One stderr line per scored batch: samples done, of how many, and the time so far."""
+    import sys
+
+    started = time.perf_counter()
+
+    def report(done: int, total: int) -> None:
+        print(f"evaluate {experiment}: {done}/{total} {split} samples scored "
+              f"({time.perf_counter() - started:.0f} s)", file=sys.stderr, flush=True)
+
+    return report
+
+
 def _profile_name(spec: EvaluationSpec, cfg, loaded) -> str:
     """The declared profile (cpu, gpu, ...), else what the run actually used."""
     if spec.profile:
@@ -538,7 +555,8 @@ def evaluate_experiment(cfg) -> dict:
     # The loader refuses, in one line, a checkpoint trained on another grid than the dataset's.
     gan, methods = _load_methods(checkpoint, ae_checkpoint, dataset.grid)
     result = evaluate_dataset(dataset, methods, split=split, batch_size=spec.batch_size,
-                              n_profiles=spec.profile_cases, n_renders=spec.render_cases)
+                              n_profiles=spec.profile_cases, n_renders=spec.render_cases,
+                              progress=_progress_line(experiment, split))
     configured = spec.scenario
     scenes = {row["scene"] for row in result.rows["no_deformation"]}
     scenario = scenarios.paper_scenario(configured, scenes)
@@ -638,10 +656,16 @@ def log_to_mlflow(out_dir: Path, metrics_json: dict, run_id: str | None,
 
         client = MlflowClient(tracking_uri=tracking_uri)
         client.get_run(run_id)
+        from mlflow.entities import Metric
+
         wanted = {k: v for k, v in flat_numbers(metrics_json).items()
                   if k.startswith(("methods.", "gan_vs_baselines.", "iou", "deflection_error"))}
-        for name, value in wanted.items():
-            client.log_metric(run_id, "eval/" + name.replace("@", "_"), value)
+        # One batch, not one store transaction per metric (~100 metrics: seconds on sqlite).
+        stamp = int(time.time() * 1000)
+        batch = [Metric("eval/" + name.replace("@", "_"), value, stamp, 0)
+                 for name, value in wanted.items()]
+        for start in range(0, len(batch), 1000):  # MLflow's per-request limit
+            client.log_batch(run_id, metrics=batch[start:start + 1000])
         client.log_artifacts(run_id, str(out_dir), artifact_path="eval")
     except Exception as exc:  # tracking is a side channel: never fail an evaluation on it
         return f"skipped: {one_line(exc)}"
