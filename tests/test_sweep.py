@@ -48,9 +48,14 @@ def children_of(client, parent_id):
     return {int(r.data.tags["optuna.trial_number"]): r for r in runs}
 
 
-def test_tpe_sweep_logs_one_parent_and_a_child_per_trial_and_resumes(stores):
+def test_tpe_sweep_logs_one_parent_and_a_child_per_trial_and_resumes(stores, capsys):
     spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=3))
     first = run_sweep(spec)
+    # One progress line per trial: number, outcome, best so far, count and time left.
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("sweep ")]
+    assert [line.split(" trial ")[1].split()[0] for line in lines] == ["0", "1", "2"]
+    assert "1/3 trials · ETA" in lines[0] and "best " in lines[0]
+    assert lines[-1].endswith("3/3 trials · done")
     client = MlflowClient(stores["tracking_uri"])
     parent = client.get_run(first.parent_run_id)
     assert parent.data.tags["defonet.role"] == "study" and parent.info.status == "FINISHED"

@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -265,6 +266,25 @@ def is_counted(trial, retried: set[int]) -> bool:
     return False
 
 
+def trial_line(study_name: str, study, number: int, n_trials: int, elapsed_s: float,
+               ran_here: int) -> str:
+    """One progress line per finished trial: its outcome, the best so far, how many of the
+    study's trials are done and, from this worker's pace, the time left."""
+    trials = {t.number: t for t in study.get_trials(deepcopy=False)}
+    trial = trials.get(number)
+    state = trial.state.name if trial is not None else "?"
+    value = f" value {trial.value:.4g}" if trial is not None and trial.value is not None else ""
+    try:
+        best = f"best {study.best_value:.4g} (trial {study.best_trial.number})"
+    except ValueError:
+        best = "no complete trial yet"
+    done = len(counted_trials(study))
+    left = max(n_trials - done, 0)
+    eta = f"ETA {elapsed_s / max(ran_here, 1) * left / 60:.1f} min" if left else "done"
+    return (f"sweep {study_name}: trial {number} {state}{value} · {best} · "
+            f"{min(done, n_trials)}/{n_trials} trials · {eta}")
+
+
 def counted_trials(study) -> list:
     trials = study.get_trials(deepcopy=False)
     retried = {_retried_number(t) for t in trials} - {None}
@@ -389,6 +409,9 @@ def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = N
                 break
             if context.last_trial is not None:
                 ran_here.append(context.last_trial)
+                print(trial_line(spec.study_name, study, context.last_trial, n_trials,
+                                 time.monotonic() - started, len(ran_here)),
+                      file=sys.stderr, flush=True)
                 failures = failures + 1 if context.last_failed else 0
                 if failures >= MAX_FAILURES_IN_A_ROW:
                     raise UserError(
