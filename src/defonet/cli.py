@@ -155,9 +155,8 @@ def cmd_predict(args) -> int:
 
 
 def _physics_bridge_rows(args, clearance_m: float) -> list[dict]:
-    from defonet.physics.beam import max_deflection_m, rectangular_second_moment_m4
-    from defonet.physics.loads import ROBOT_AXLE_PATCH_M, robot_weight_n
     from defonet.physics.materials import get_material
+    from defonet.planning.closed_forms import robot_bridge_sag_m
     from defonet.planning.safety import assess
 
     for name in ("length_m", "width_m", "thickness_m"):
@@ -165,18 +164,16 @@ def _physics_bridge_rows(args, clearance_m: float) -> list[dict]:
         if value is None or value <= 0:
             raise UserError(f"assess-bridge without --checkpoint needs a positive "
                             f"--{name.replace('_', '-')}")
-    material = get_material(args.material)
+    get_material(args.material)  # an unknown material is refused before any row
     positions = args.load_position_m or [args.length_m / 2]
-    second_moment = rectangular_second_moment_m4(args.width_m, args.thickness_m)
     rows = []
     for payload in args.payload_kg:
         for position in positions:
             if not 0 <= position <= args.length_m:
                 raise UserError(f"--load-position-m {position:g} is off the {args.length_m:g} m "
                                 f"span")
-            sag_m, x_m = max_deflection_m(args.length_m, robot_weight_n(payload), position,
-                                          material.youngs_modulus_pa, second_moment,
-                                          patch_length_m=ROBOT_AXLE_PATCH_M[0])
+            sag_m, x_m = robot_bridge_sag_m(args.material, args.length_m, args.width_m,
+                                            args.thickness_m, payload, position)
             verdict = assess(sag_m, clearance_m)
             rows.append({"payload_kg": payload, "load_position_m": position,
                          "max_deflection_m": sag_m, "x_m": x_m, "verdict": verdict.to_dict()})

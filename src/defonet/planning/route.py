@@ -227,29 +227,19 @@ def closed_form_deformation(robot_mass_kg: float | None = None) -> DeformationFn
     (Steinbrenner) for foam, worst wheel. The robot's weight sits at mid-span: for a point load
     on a simply supported span the maximum deflection is largest there.
     """
-    from defonet.physics.beam import max_deflection_m, rectangular_second_moment_m4
     from defonet.physics.indentation import layered_centre_sink_m
-    from defonet.physics.loads import (
-        ROBOT_AXLE_PATCH_M,
-        TURTLEBOT2_MASS_KG,
-        WHEEL_CONTACT_PATCH_M,
-        robot_weight_n,
-        wheel_force_n,
-    )
+    from defonet.physics.loads import TURTLEBOT2_MASS_KG, WHEEL_CONTACT_PATCH_M, wheel_force_n
     from defonet.physics.materials import get_material
+    from defonet.planning.closed_forms import robot_bridge_sag_m
 
     mass_kg = TURTLEBOT2_MASS_KG if robot_mass_kg is None else robot_mass_kg
 
     def deformation(region: Region, payload_kg: float) -> float:
         material = get_material(region.material)
         if region.kind == "bridge":
-            span_m = region.span_m
-            second_moment = rectangular_second_moment_m4(bridge_width_m(region),
-                                                         region.thickness_m)
-            sag_m, _ = max_deflection_m(span_m, robot_weight_n(payload_kg, mass_kg), span_m / 2,
-                                        material.youngs_modulus_pa, second_moment,
-                                        patch_length_m=ROBOT_AXLE_PATCH_M[0])
-            return sag_m
+            return robot_bridge_sag_m(region.material, region.span_m, bridge_width_m(region),
+                                      region.thickness_m, payload_kg, region.span_m / 2,
+                                      mass_kg)[0]
         if region.kind == "foam":
             return max(
                 layered_centre_sink_m(wheel_force_n(wheel, payload_kg, mass_kg), patch,
