@@ -3,6 +3,7 @@ condition (material, force, load position), so a network can learn it in a few e
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -147,3 +148,19 @@ def physnet_options(**fields):
     from defonet.data.importers.physnet import PhysNetOptions
 
     return replace(PhysNetOptions.defaults(), **fields)
+
+
+def process_train_overrides(dataset: Path, work: Path, *extra: str) -> list[str]:
+    """A bridge-experiment training on the tiny dataset for a separate process (killed,
+    resumed, run twice, or in DDP): one thread, no images, the caller sets the epochs."""
+    return ["+experiment=bridge", f"data.path={dataset}", f"paths.model_dir={work / 'model'}",
+            f"logger.tracking_uri=sqlite:///{work / 'mlflow.db'}",
+            f"logger.artifact_location={work / 'mlartifacts'}",
+            "model.resolution=16", "model.generator.channels=[8,16]",
+            "model.generator.latent_dim=32", "model.critic.channels=[8,16]",
+            "trainer.threads=1", "image_every_n_epochs=0", *extra]
+
+
+def subprocess_env() -> dict[str, str]:
+    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore",
+                GIT_PYTHON_REFRESH="quiet", DEFONET_ACCELERATOR="cpu")

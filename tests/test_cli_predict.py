@@ -9,7 +9,7 @@ import trimesh
 
 from defonet.physics.loads import robot_weight_n
 from defonet.planning.safety import assess
-from test_predictor_support import (
+from predictor_support import (
     FemOracle,
     fem_truth,
     roi_flat,

@@ -10,7 +10,7 @@ import yaml
 
 from defonet.physics.loads import TURTLEBOT2_MASS_KG
 from defonet.physics.materials import get_material
-from test_predictor_support import run_cli
+from predictor_support import run_cli
 
 PAPER_MAP = Path(__file__).resolve().parents[1] / "conf" / "maps" / "paper_route.yaml"
 BRIDGE_DATASET = PAPER_MAP.parents[1] / "dataset" / "bridge.yaml"

@@ -223,3 +223,25 @@ def test_the_progress_bar_shows_on_a_terminal_only(monkeypatch):
     assert compose("train", []).trainer.enable_progress_bar == "auto"
     with pytest.raises(ConfigError, match="enable_progress_bar"):
         _progress_bar("sometimes")
+
+
+@pytest.mark.parametrize("source", _yaml_options("source"))
+def test_importer_options_equal_their_yaml(source):
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from defonet.data.importers.comsol import ComsolOptions
+    from defonet.data.importers.physnet import PhysNetOptions
+
+    options_class = {"comsol": ComsolOptions, "tfrecord": PhysNetOptions}[source]
+    node = compose("import_dataset", [f"source={source}", "path=-", "out=-"]).source
+    built = dataclasses.asdict(options_class.from_config(node))
+    yaml_values = {k: v for k, v in OmegaConf.to_container(node).items()
+                   if k not in options_class.NOT_OPTIONS}
+    assert {k: built[k] for k in yaml_values} == {
+        k: tuple(v) if isinstance(v, list) else v for k, v in yaml_values.items()}
+    # Only what no YAML sets (the shard size) keeps a Python default.
+    defaulted = {f.name for f in dataclasses.fields(options_class)
+                 if f.default is not dataclasses.MISSING}
+    assert defaulted == {"samples_per_shard"}

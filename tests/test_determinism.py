@@ -10,11 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from test_reliability_kill_resume import (
-    make_tiny_dataset,
-    subprocess_env,
-    tiny_train_overrides,
-)
+from factories import make_dataset, process_train_overrides, subprocess_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -68,12 +64,12 @@ def _without_timings(report: dict) -> dict:
 def test_two_deterministic_cpu_trainings_in_fresh_processes_agree_exactly(tmp_path):
     import torch
 
-    dataset = make_tiny_dataset(tmp_path / "data", n_train=8, n_val=4)
+    dataset = make_dataset(tmp_path / "data", n_train=8, n_val=4)
     procs = []
     for name in ("a", "b"):
         work = tmp_path / name
         argv = [PYTHON, str(ROOT / "src" / "train.py"),
-                *tiny_train_overrides(dataset, work, "logger=none", "trainer.max_epochs=2",
+                *process_train_overrides(dataset, work, "logger=none", "trainer.max_epochs=2",
                                       "trainer.deterministic=true", "seed=7")]
         procs.append(subprocess.Popen(argv, cwd=tmp_path, env=subprocess_env(),
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))

@@ -136,8 +136,8 @@ def read_or_refuse(target: str, read) -> None:
 def seeds(tmp_path_factory):
     from defonet.data.dataset import write_dataset
     from defonet.geometry.depth import save_depth_png
+    from predictor_support import camera, tiny_checkpoint
     from test_dataset_format import FIELDS, GRID, make_samples
-    from test_predictor_support import camera, tiny_checkpoint
 
     root = tmp_path_factory.mktemp("seeds")
     dataset = write_dataset(root / "ds", make_samples(3), GRID, FIELDS, samples_per_shard=2)
@@ -350,7 +350,7 @@ def test_found_a_map_that_claims_billions_of_cells(tmp_path):
 def test_found_grids_and_cameras_of_numbers_too_large_or_of_the_wrong_type():
     from defonet.geometry.camera import PinholeCamera
     from defonet.geometry.grid import GridSpec
-    from test_predictor_support import camera
+    from predictor_support import camera
 
     with pytest.raises(UserError, match="grid must be numbers"):
         GridSpec.from_dict({"resolution": 8, "origin_m": [10**400, 0, 0], "pitch_m": 0.01})

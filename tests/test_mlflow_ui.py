@@ -15,7 +15,7 @@ import urllib.request
 from pathlib import Path
 
 from defonet.sweeps import run_sweep, sweep_from_overrides
-from test_sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, write_fake_conf
+from sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, write_fake_conf
 
 MLFLOW = Path(sys.executable).with_name("mlflow")
 

@@ -12,7 +12,7 @@ from nbclient import NotebookClient
 from defonet.data.dataset import ConditionField, Sample, write_dataset
 from defonet.geometry.grid import GridSpec
 from defonet.sweeps import run_sweep, sweep_from_overrides
-from test_sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, write_fake_conf
+from sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, write_fake_conf
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
@@ -40,7 +40,7 @@ def test_compare_runs_reads_the_study_from_mlflow(tmp_path, monkeypatch):
         f"sweep.train_conf_dir={conf}", f"sweep.train_fn={FAKE_TRAIN_FN}",
         f"sweep.output_dir={tmp_path / 'out'}", "sweep.experiment=null",
         "sweep.train_overrides=['trainer.max_epochs=2']", "sweep.params.seed.choices=[0,1]",
-        "sweep.evaluate_fn=test_sweep_support:fake_test_metrics",
+        "sweep.evaluate_fn=sweep_support:fake_test_metrics",
         f"sweep.report.dir={tmp_path / 'reports'}",
     ])
     result = run_sweep(spec)

@@ -9,10 +9,11 @@ import json
 import subprocess
 import sys
 import textwrap
-import tomllib
 from pathlib import Path
 
-from test_predictor_support import roi_flat, tiny_checkpoint, write_view
+import tomllib
+
+from predictor_support import roi_flat, tiny_checkpoint, write_view
 
 ROOT = Path(__file__).resolve().parents[1]
 # import names of the distributions in the `train` extra (pyproject.toml)

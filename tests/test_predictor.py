@@ -12,7 +12,7 @@ from defonet.geometry.depth import partial_view_occupancy, render_depth
 from defonet.physics.loads import robot_weight_n
 from defonet.planning.safety import assess
 from defonet.predictor import Predictor, observed_top_heights_m
-from test_predictor_support import (
+from predictor_support import (
     MATERIALS,
     FemOracle,
     bridge,

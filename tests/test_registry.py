@@ -17,7 +17,7 @@ from defonet.predictor import Predictor
 from defonet.registry import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
 from defonet.training import train
 from factories import make_dataset, tiny_train_overrides
-from test_predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view
+from predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view
 
 
 @pytest.fixture

@@ -19,75 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from factories import make_dataset, process_train_overrides, subprocess_env
+
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
-R = 16
-PITCH_M = 0.02
 
 
-# -- a tiny learnable dataset (no FEM: a plank whose sag grows with force / material) -------
-def _slab(sag_vox: np.ndarray, top_vox: float = 8.0, thickness_vox: float = 1.5):
-    z = np.arange(R)
-    zc = z + 0.5
-    fraction = np.zeros((R, R, R), np.float32)
-    tsdf = np.full((R, R, R), 3.0, np.float32)
-    for ix in range(2, R - 2):
-        top = top_vox - sag_vox[ix]
-        bottom = top - thickness_vox
-        column = np.clip(np.minimum(z + 1, top) - np.maximum(z, bottom), 0, 1)
-        distance = np.where(zc > top, zc - top, np.where(zc < bottom, bottom - zc,
-                                                         -np.minimum(zc - bottom, top - zc)))
-        fraction[ix, 4:12, :] = column
-        tsdf[ix, 4:12, :] = np.clip(distance, -3.0, 3.0)
-    return fraction, fraction > 0, tsdf
-
-
-def make_tiny_dataset(path: Path, n_train: int = 16, n_val: int = 8, seed: int = 0) -> Path:
-    """A 16³ dataset whose deformation is a smooth function of the condition."""
-    from defonet.data.dataset import ConditionField, Sample, write_dataset
-    from defonet.geometry.grid import GridSpec
-
-    fields = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
-              ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
-    rng = np.random.default_rng(seed)
-    x = np.arange(R) + 0.5
-    u = np.clip((x - 2) / (R - 4), 0, 1)
-    und_fraction, und_binary, und_tsdf = _slab(np.zeros(R))
-    view = np.zeros_like(und_binary)
-    view[:, :, 8] = und_binary[:, :, 7]  # the top layer a camera sees
-    samples = []
-    for i in range(n_train + n_val):
-        material = ("plywood", "aluminium")[i % 2]
-        force_n = float(rng.choice([40.0, 80.0, 120.0]))
-        position = float(rng.choice([0.3, 0.5, 0.7]))
-        stiffness = {"plywood": 2.0, "aluminium": 0.5}[material]
-        sag = stiffness * force_n / 100.0 * np.sin(np.pi * u ** (np.log(0.5) / np.log(position)))
-        fraction, binary, tsdf = _slab(sag)
-        samples.append(Sample(
-            name=f"s{i:03d}", split="train" if i < n_train else "val", input_occupancy=view,
-            target_fraction=fraction, target_binary=binary, undeformed_fraction=und_fraction,
-            undeformed_binary=und_binary,
-            condition={"material": material, "force_n": force_n,
-                       "load_position_m": position * (R - 4) * PITCH_M},
-            target_tsdf=tsdf, undeformed_tsdf=und_tsdf, meta={"scene": "synthetic"}))
-    return write_dataset(path, samples, GridSpec(R, (0.0, 0.0, 0.0), PITCH_M), fields,
-                         samples_per_shard=8)
-
-
-def tiny_train_overrides(dataset: Path, work: Path, *extra: str) -> list[str]:
-    return ["+experiment=bridge", f"data.path={dataset}", f"paths.model_dir={work / 'model'}",
-            f"logger.tracking_uri=sqlite:///{work / 'mlflow.db'}",
-            f"logger.artifact_location={work / 'mlartifacts'}",
-            "model.resolution=16", "model.generator.channels=[8,16]",
-            "model.generator.latent_dim=32", "model.critic.channels=[8,16]",
-            "trainer.threads=1", "image_every_n_epochs=0", *extra]
-
-
-def subprocess_env() -> dict[str, str]:
-    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore",
-                GIT_PYTHON_REFRESH="quiet", DEFONET_ACCELERATOR="cpu")
-
-
+# -- processes ---------------------------------------------------------------------------
 def start(argv: list[str], cwd: Path, log: Path) -> subprocess.Popen:
     handle = log.open("w")
     return subprocess.Popen(argv, cwd=cwd, env=subprocess_env(), stdout=handle,
@@ -168,11 +106,11 @@ def test_killed_training_resumes_at_the_saved_step_with_its_optimiser_state(tmp_
     from defonet.config import compose
     from defonet.training import train
 
-    dataset = make_tiny_dataset(tmp_path / "data")
+    dataset = make_dataset(tmp_path / "data", n_train=16, n_val=8)
     work = tmp_path / "run"
     last = work / "model" / "lightning" / "last.ckpt"
     argv = [PYTHON, str(ROOT / "src" / "train.py"),
-            *tiny_train_overrides(dataset, work, "trainer.max_epochs=200")]
+            *process_train_overrides(dataset, work, "trainer.max_epochs=200")]
     victim = start(argv, tmp_path, tmp_path / "victim.log")
     wait_for(last.is_file, victim, tmp_path / "victim.log", 240, "the first last.ckpt")
     time.sleep(0.5)  # let it get into the next epoch: the kill lands mid-epoch
@@ -197,7 +135,7 @@ def test_killed_training_resumes_at_the_saved_step_with_its_optimiser_state(tmp_
             self.optimisers = [copy.deepcopy(o.state_dict()) for o in trainer.optimizers]
 
     probe = FirstStep()
-    resumed = train(compose("train", tiny_train_overrides(
+    resumed = train(compose("train", process_train_overrides(
         dataset, work, f"trainer.max_epochs={saved_epoch + 3}", "ckpt_path=last")),
         extra_callbacks=[probe])
 
@@ -236,10 +174,10 @@ def test_killed_sweep_with_real_training_fails_the_trial_and_finishes_the_study(
 
     from defonet.sweeps import run_sweep, sweep_from_overrides
 
-    dataset = make_tiny_dataset(tmp_path / "data", n_train=8, n_val=4)
+    dataset = make_dataset(tmp_path / "data", n_train=8, n_val=4)
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    train_overrides = [o for o in tiny_train_overrides(dataset, tmp_path)[1:]
+    train_overrides = [o for o in process_train_overrides(dataset, tmp_path)[1:]
                        if not o.startswith(("paths.model_dir", "logger.tracking_uri"))]
 
     def overrides(max_epochs: int) -> list[str]:

@@ -8,11 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from test_reliability_kill_resume import (
-    make_tiny_dataset,
-    subprocess_env,
-    tiny_train_overrides,
-)
+from factories import make_dataset, process_train_overrides, subprocess_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -33,7 +29,7 @@ def run_training(dataset: Path, work: Path, *extra: str) -> subprocess.Popen:
     # The autoencoder loss at a higher constant learning rate: a clear learning signal within
     # a few dozen steps (the GAN term only adds noise to the comparison).
     argv = [PYTHON, str(ROOT / "src" / "train.py"),
-            *tiny_train_overrides(dataset, work, f"trainer.max_epochs={EPOCHS}",
+            *process_train_overrides(dataset, work, f"trainer.max_epochs={EPOCHS}",
                                   "loss=autoencoder", "optim.lr_initial=2e-3", "optim.lr=2e-3",
                                   *extra)]
     work.mkdir(parents=True)
@@ -42,7 +38,7 @@ def run_training(dataset: Path, work: Path, *extra: str) -> subprocess.Popen:
 
 
 def test_ddp_on_two_cpu_processes_learns_as_well_as_one(tmp_path):
-    dataset = make_tiny_dataset(tmp_path / "data", n_train=16, n_val=8)
+    dataset = make_dataset(tmp_path / "data", n_train=16, n_val=8)
     # Same effective batch (2 x 2 vs 4), so both take the same optimiser steps per epoch.
     ddp = run_training(dataset, tmp_path / "ddp", "trainer=ddp", "data.batch_size=2")
     single = run_training(dataset, tmp_path / "single", "data.batch_size=4")

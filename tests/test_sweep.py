@@ -1,6 +1,6 @@
 """Optuna sweeps logged to MLflow: TPE with pruning, failures, resume, the condition-layer ablation.
 
-Trials run a real (tiny) Lightning fit through `test_sweep_support.fake_train`, which has the
+Trials run a real (tiny) Lightning fit through `sweep_support.fake_train`, which has the
 contract's `train` signature and a known error bowl, so outcomes are predictable."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from optuna.trial import TrialState
 
 from defonet.errors import ConfigError, UserError
 from defonet.sweeps import run_sweep, sweep_from_overrides
-from test_sweep_support import FAKE_TRAIN_FN, fake_error, fresh_tracking_uri, write_fake_conf
+from sweep_support import FAKE_TRAIN_FN, fake_error, fresh_tracking_uri, write_fake_conf
 
 
 @pytest.fixture
@@ -133,7 +133,7 @@ def test_seeded_tpe_repeats_its_suggestions(stores, tmp_path):
 def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores):
     spec, _ = sweep_from_overrides(sweep_overrides(
         stores, sweep="condition_layer_ablation", train_overrides="['trainer.max_epochs=1']",
-        evaluate_fn="test_sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])}))
+        evaluate_fn="sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])}))
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=stores["storage"])
     cells = sorted((t.params["condition_layer"], t.params["seed"]) for t in study.trials)

@@ -15,7 +15,7 @@ from defonet.data.dataset import Sample, write_dataset
 from defonet.geometry.grid import GridSpec
 from defonet.sweeps import run_sweep, sweep_from_overrides
 from factories import FIELDS, PITCH_M, R, sag_profile_vox, slab_grids, top_view
-from test_sweep_support import fresh_tracking_uri
+from sweep_support import fresh_tracking_uri
 
 SPLITS = {"train": 12, "val": 4, "test": 4}
 

@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
 from defonet.sweeps import run_sweep, sweep_from_overrides
-from test_sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, subprocess_env, write_fake_conf
+from sweep_support import FAKE_TRAIN_FN, fresh_tracking_uri, subprocess_env, write_fake_conf
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = [sys.executable, str(ROOT / "src" / "sweep.py")]

@@ -27,12 +27,13 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import yaml
 
-from defonet.config import plain_mapping, spec_from_mapping
 from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.data.importers.options import SourceOptions
 from defonet.data.importers.physnet import tsdf_from_binary
 from defonet.errors import DataError, UserError
 from defonet.geometry.grid import GridSpec
@@ -42,7 +43,7 @@ SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
-class ComsolOptions:
+class ComsolOptions(SourceOptions):
     """How to read an export; conf/source/comsol.yaml is the one home of every value
     (`from_config`, `defaults`)."""
 
@@ -56,18 +57,8 @@ class ComsolOptions:
     seed: int
     samples_per_shard: int = 64
 
-    @classmethod
-    def from_config(cls, source) -> ComsolOptions:
-        """From a `source` config node (conf/source/comsol.yaml); every option required."""
-        values = {k: v for k, v in plain_mapping(source).items() if k not in ("name", "conditions", "undeformed_path")}
-        return spec_from_mapping(cls, values, "source")
-
-    @classmethod
-    def defaults(cls) -> ComsolOptions:
-        """The options conf/source/comsol.yaml sets (for calls that pass none)."""
-        from defonet.config import compose
-
-        return cls.from_config(compose("import_dataset", ["source=comsol", "path=-", "out=-"]).source)
+    SOURCE: ClassVar[str] = "comsol"
+    NOT_OPTIONS: ClassVar[tuple[str, ...]] = ("name", "conditions", "undeformed_path")
 
     def __post_init__(self) -> None:
         for name in ("val_fraction", "test_fraction"):

@@ -22,12 +22,13 @@ import hashlib
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from scipy import ndimage
 
-from defonet.config import plain_mapping, spec_from_mapping
 from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.data.importers.options import SourceOptions
 from defonet.data.importers.tfrecord import Feature, read_examples
 from defonet.errors import DataError, UserError
 from defonet.geometry.grid import GridSpec
@@ -40,7 +41,7 @@ SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
-class PhysNetOptions:
+class PhysNetOptions(SourceOptions):
     """How to read the files; conf/source/tfrecord.yaml is the one home of every value
     (`from_config`, `defaults`)."""
 
@@ -61,20 +62,14 @@ class PhysNetOptions:
     allow_unknown_keys: bool
     samples_per_shard: int = 64
 
+    SOURCE: ClassVar[str] = "tfrecord"
+    NOT_OPTIONS: ClassVar[tuple[str, ...]] = ("name", "split")
+
     @classmethod
-    def from_config(cls, source) -> PhysNetOptions:
-        """From a `source` config node (conf/source/tfrecord.yaml); every option required."""
-        values = {k: v for k, v in plain_mapping(source).items() if k not in ("name", "split")}
+    def normalised(cls, values: dict) -> dict:
         if isinstance(values.get("condition_columns"), int):  # one column, written bare
-            values["condition_columns"] = [values["condition_columns"]]
-        return spec_from_mapping(cls, values, "source")
-
-    @classmethod
-    def defaults(cls) -> PhysNetOptions:
-        """The options conf/source/tfrecord.yaml sets (for calls that pass none)."""
-        from defonet.config import compose
-
-        return cls.from_config(compose("import_dataset", ["source=tfrecord", "path=-", "out=-"]).source)
+            return {**values, "condition_columns": [values["condition_columns"]]}
+        return values
 
     def __post_init__(self) -> None:
         if self.condition_feature not in ("label", "labelOrigin"):

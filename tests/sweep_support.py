@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-FAKE_TRAIN_FN = "test_sweep_support:fake_train"
+FAKE_TRAIN_FN = "sweep_support:fake_train"
 TESTS_DIR = Path(__file__).resolve().parent
 
 
