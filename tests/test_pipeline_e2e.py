@@ -113,7 +113,7 @@ def test_every_training_registers_its_generator_in_the_model_registry(pipeline):
     client = MlflowClient(f"sqlite:///{pipeline / 'mlflow.db'}")
     names = {model.name for model in client.search_registered_models()}
     assert {"defonet-bridge", "defonet-bridge_ae", "defonet-foam", "defonet-physnet"} <= names
-    assert client.get_model_version_by_alias("defonet-foam", "best").version == "1"
+    assert str(client.get_model_version_by_alias("defonet-foam", "best").version) == "1"
 
 
 @pytest.mark.e2e
