@@ -1,21 +1,21 @@
-"""Evaluate one experiment on its test split: `python src/evaluate.py +experiment=bridge`.
+"""Score an experiment's generator (and its autoencoder baseline) on the test split against
+the FEM; writes <evaluate.out_dir> (metrics.json, plots/, summary.md).
 
-Composes conf/evaluate.yaml (the training tree plus an `evaluate` block) with the given Hydra
-overrides and writes reports/eval/<experiment>/ (metrics.json, plots/, summary.md).
+    python src/evaluate.py +experiment=bridge
+    python src/evaluate.py +experiment=foam evaluate.split=val
+    python src/evaluate.py -m +experiment=bridge seed=0,1,2
+
+Composes conf/evaluate.yaml (the training tree plus an `evaluate` block), so the data path, the
+grid and the model dir are the ones the experiment was trained with; `-m` finds the models a
+`train.py -m` with the same sweep wrote.
 """
 
 from __future__ import annotations
 
 from defonet.entry import EntryPoint
 
-ENTRY = EntryPoint(
-    program="evaluate", config_name="evaluate",
-    summary="Score an experiment's generator (and its autoencoder baseline) on the test split "
-            "against the FEM; writes <evaluate.out_dir> (metrics.json, plots/, summary.md).",
-    examples=("python src/evaluate.py +experiment=bridge",
-              "python src/evaluate.py +experiment=foam evaluate.split=val",
-              "python src/evaluate.py -m +experiment=bridge seed=0,1,2  # after train.py -m"),
-    output_keys=("paths.model_dir", "evaluate.out_dir"), appendable_groups=("experiment",))
+ENTRY = EntryPoint("evaluate", __doc__, output_keys=("paths.model_dir", "evaluate.out_dir"),
+                   appendable_groups=("experiment",))
 
 
 def evaluate_one(cfg) -> dict:
@@ -24,13 +24,6 @@ def evaluate_one(cfg) -> dict:
     metrics = evaluate_experiment(cfg)
     print(headline(metrics))
     return metrics
-
-
-def main(argv: list[str] | None = None) -> int:
-    from defonet.entry import run_entry
-
-    run_entry(ENTRY, argv, evaluate_one)
-    return 0
 
 
 def headline(metrics: dict) -> str:
@@ -46,7 +39,7 @@ def headline(metrics: dict) -> str:
             f"{', '.join(parts)}; MLflow {metrics['mlflow']}")
 
 
-if __name__ == "__main__":
-    from defonet.errors import run_guarded
+main = ENTRY.main(evaluate_one)
 
-    raise SystemExit(run_guarded(main, program="evaluate"))
+if __name__ == "__main__":
+    ENTRY.run(main)

@@ -1,23 +1,15 @@
-"""Import data made elsewhere into a defonet dataset.
+"""Convert the authors' TFRecords or a COMSOL grid export into a defonet dataset folder at
+<out>.
 
     python src/import_dataset.py source=tfrecord path=data/raw/3d-physnet out=data/datasets/physnet
-    python src/import_dataset.py source=comsol path=export.txt source.conditions=sweep.csv \
-        source.undeformed_column=0 out=data/comsol
+    python src/import_dataset.py source=comsol path=export.txt source.conditions=sweep.csv source.undeformed_column=0 out=data/comsol
 """
 
 from __future__ import annotations
 
 from defonet.entry import EntryPoint
 
-ENTRY = EntryPoint(
-    program="import_dataset", config_name="import_dataset",
-    summary="Convert the authors' TFRecords or a COMSOL grid export into a defonet dataset "
-            "folder at <out>.",
-    examples=("python src/import_dataset.py source=tfrecord path=data/raw/3d-physnet "
-              "out=data/datasets/physnet",
-              "python src/import_dataset.py source=comsol path=export.txt "
-              "source.conditions=sweep.csv source.undeformed_column=0 out=data/comsol"),
-    output_keys=("out",))
+ENTRY = EntryPoint("import_dataset", __doc__, output_keys=("out",))
 
 
 def import_one(cfg) -> dict:
@@ -30,14 +22,7 @@ def import_one(cfg) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    from defonet.entry import run_entry
-
-    run_entry(ENTRY, argv, import_one)
-    return 0
-
+main = ENTRY.main(import_one)
 
 if __name__ == "__main__":
-    from defonet.errors import run_guarded
-
-    raise SystemExit(run_guarded(main, program="import_dataset"))
+    ENTRY.run(main)

@@ -1,6 +1,11 @@
-"""Simulate a dataset: `python src/simulate.py dataset=bridge out=data/bridge seed=0 n_jobs=2`.
+"""Run the FEM over a scenario's sampled scenes and write a dataset folder (manifest.json +
+shards) to <out>.
 
-Thin entry point: Hydra's standard flags and composition of `conf/simulate.yaml`
+    python src/simulate.py dataset=bridge n_jobs=2
+    python src/simulate.py dataset=foam n_samples=20 out=data/datasets/foam_small
+    python src/simulate.py -m dataset=bridge seed=0,1 n_samples=10
+
+Thin entry point: Hydra's standard flags and composition of conf/simulate.yaml
 (`defonet.entry`), then `defonet.data.simulate.simulate_from_config` per run.
 """
 
@@ -10,14 +15,7 @@ import logging
 
 from defonet.entry import EntryPoint
 
-ENTRY = EntryPoint(
-    program="simulate", config_name="simulate",
-    summary="Run the FEM over a scenario's sampled scenes and write a dataset folder "
-            "(manifest.json + shards) to <out>.",
-    examples=("python src/simulate.py dataset=bridge n_jobs=2",
-              "python src/simulate.py dataset=foam n_samples=20 out=data/datasets/foam_small",
-              "python src/simulate.py -m dataset=bridge seed=0,1 n_samples=10"),
-    output_keys=("out",))
+ENTRY = EntryPoint("simulate", __doc__, output_keys=("out",))
 
 
 def simulate_one(cfg) -> str:
@@ -28,16 +26,9 @@ def simulate_one(cfg) -> str:
     return str(path)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from defonet.entry import run_entry
-
-    run_entry(ENTRY, argv, simulate_one)
-    return 0
-
+main = ENTRY.main(simulate_one)
 
 if __name__ == "__main__":
-    from defonet.errors import run_guarded
-
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     logging.getLogger("skfem").setLevel(logging.WARNING)  # per-assembly chatter
-    raise SystemExit(run_guarded(main, program="simulate"))
+    ENTRY.run(main)

@@ -1,20 +1,16 @@
-"""Run an Optuna study over the train config: `python src/sweep.py sweep=NAME [overrides]`.
+"""Run one worker of an Optuna study over the train config (search spaces in conf/sweep/);
+rerun the same command to resume it, or start more workers (worker=1, 2, ...) on one storage.
 
-Composes conf/sweep.yaml (search spaces in conf/sweep/) and runs one worker of the study; rerun
-the same command to resume it, or start more workers (worker=1, ...) on the same storage.
+    python src/sweep.py sweep=hparams sweep.n_trials=40
+    python src/sweep.py sweep=condition_layer_ablation
+    python src/sweep.py sweep=tiny sweep.storage=sqlite:///optuna.db worker=1
 """
 
 from __future__ import annotations
 
 from defonet.entry import EntryPoint
 
-ENTRY = EntryPoint(
-    program="sweep", config_name="sweep",
-    summary="Run one worker of an Optuna study over the train config (search spaces in "
-            "conf/sweep/); rerun to resume, start more workers with worker=1, 2, ...",
-    examples=("python src/sweep.py sweep=hparams sweep.n_trials=40",
-              "python src/sweep.py sweep=condition_layer_ablation",
-              "python src/sweep.py sweep=tiny sweep.storage=sqlite:///optuna.db worker=1"))
+ENTRY = EntryPoint("sweep", __doc__)
 
 
 def sweep_one(cfg) -> object:
@@ -36,14 +32,7 @@ def sweep_one(cfg) -> object:
     return result
 
 
-def main(argv: list[str] | None = None) -> int:
-    from defonet.entry import run_entry
-
-    run_entry(ENTRY, argv, sweep_one)
-    return 0
-
+main = ENTRY.main(sweep_one)
 
 if __name__ == "__main__":
-    from defonet.errors import run_guarded
-
-    raise SystemExit(run_guarded(main, program="sweep"))
+    ENTRY.run(main)

@@ -33,21 +33,47 @@ INFO_PARTS = ("all", "config", "defaults", "searchpath")
 
 @dataclass(frozen=True)
 class EntryPoint:
-    """What the command line needs to know about one script."""
+    """What the command line needs to know about one script `src/<program>.py`, whose root
+    config is conf/<program>.yaml and whose module docstring is its help: the first paragraph
+    the summary, the indented `python src/...` lines the examples."""
 
-    #: program name in messages (`train`)
+    #: program name in messages (`train`); also the root config's name
     program: str
-    #: root config in conf/ (`train` → conf/train.yaml)
-    config_name: str
-    #: one line under the usage: what the script does
-    summary: str
-    #: example command lines for --help
-    examples: tuple[str, ...] = ()
+    #: the script's module docstring
+    doc: str
     #: dotted config keys naming folders the script writes (or reads from its own earlier jobs):
     #: multirun gives each job its own copy of these
     output_keys: tuple[str, ...] = ()
     #: groups a user adds with `+group=option` (absent from the root defaults list)
     appendable_groups: tuple[str, ...] = ()
+
+    @property
+    def config_name(self) -> str:
+        return self.program
+
+    @property
+    def summary(self) -> str:
+        return " ".join(self.doc.strip().split("\n\n", 1)[0].split())
+
+    @property
+    def examples(self) -> tuple[str, ...]:
+        return tuple(line.strip() for line in self.doc.splitlines()
+                     if line.startswith("    python src/"))
+
+    def main(self, job_fn: Callable[[DictConfig], object]) -> Callable[..., int]:
+        """The script's `main(argv=None)`: the standard flags, then `job_fn` per run."""
+
+        def main(argv: Sequence[str] | None = None) -> int:
+            run_entry(self, argv, job_fn)
+            return 0
+
+        return main
+
+    def run(self, main: Callable[[], int]) -> None:
+        """`if __name__ == "__main__"`: every failure one line, a non-zero exit."""
+        from defonet.errors import run_guarded
+
+        raise SystemExit(run_guarded(main, program=self.program))
 
 
 @dataclass(frozen=True)
