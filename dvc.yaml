@@ -58,7 +58,7 @@ stages:
         - src/defonet/models
         - src/defonet/geometry
         - src/defonet/training.py
-        - src/defonet/tracking.py
+        - src/defonet/tracking
         - conf/train.yaml
         - conf/data
         - conf/model

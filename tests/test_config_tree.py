@@ -157,7 +157,7 @@ def _spec_builders():
 
     from defonet.models.critic import CriticSpec
     from defonet.models.generator import GeneratorSpec
-    from defonet.models.settings import LossSpec, OptimSpec
+    from defonet.models.settings import LossSpec, OptimSpec, TrainerSpec
 
     def plain(node):
         return OmegaConf.to_container(node, resolve=True)
@@ -170,10 +170,12 @@ def _spec_builders():
         "loss": [(LossSpec, lambda c: LossSpec.from_config(plain(c.loss)), lambda c: plain(c.loss))],
         "optim": [(OptimSpec, lambda c: OptimSpec.from_config(plain(c.optim)),
                    lambda c: plain(c.optim))],
+        "trainer": [(TrainerSpec, lambda c: TrainerSpec.from_config(plain(c.trainer)),
+                     lambda c: plain(c.trainer))],
     }
 
 
-@pytest.mark.parametrize("group, option", [(g, o) for g in ("model", "loss", "optim")
+@pytest.mark.parametrize("group, option", [(g, o) for g in ("model", "loss", "optim", "trainer")
                                            for o in _yaml_options(g)])
 def test_every_spec_equals_its_yaml_and_holds_no_default_of_its_own(group, option):
     """The YAML is the one home of each default: a spec built from any group option carries

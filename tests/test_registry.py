@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from defonet.config import compose
 from defonet.errors import UserError
 from defonet.predictor import Predictor
-from defonet.registry import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
+from defonet.tracking.models import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
 from defonet.training import train
 from factories import make_dataset, tiny_train_overrides
 from predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view

@@ -126,8 +126,13 @@ def _typed(value: object, hint: object, key: str) -> object:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _typed(value, inner, key)
+        members = [a for a in args if a is not type(None)]
+        for member in members[:-1]:  # the first type that fits; the last one names the error
+            try:
+                return _typed(value, member, key)
+            except ConfigError:
+                continue
+        return _typed(value, members[-1], key)
     if origin is tuple:
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
             raise ConfigError(f"{key}={value!r} is not a list")

@@ -249,7 +249,7 @@ class Predictor:
                         clearance_m: float = TURTLEBOT2_CLEARANCE_M,
                         precision: str = "auto") -> Predictor:
         from defonet.models.checkpoint import load_generator
-        from defonet.registry import checkpoint_from_uri, is_model_uri
+        from defonet.tracking.models import checkpoint_from_uri, is_model_uri
 
         if is_model_uri(path):  # a registry version or run: fetched, loaded as a file, removed
             import tempfile

@@ -38,7 +38,7 @@ from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
-from defonet.models.settings import LossSpec, OptimSpec
+from defonet.models.settings import LossSpec, OptimSpec, TrainerSpec
 
 GENERATOR_FILE = "generator.pt"
 METRICS_FILE = "train_metrics.json"
@@ -64,7 +64,7 @@ class TrainResult:
 # its key, not raise a bare ValueError.
 # (The loss and optimiser values are typed by their specs, defonet.models.settings.)
 _FLOAT_KEYS: tuple[str, ...] = ()
-_INT_KEYS = ("trainer.max_epochs", "data.batch_size", "seed")
+_INT_KEYS = ("data.batch_size", "seed")
 
 
 _ABSENT = object()
@@ -95,7 +95,7 @@ def validate_config(cfg: DictConfig) -> None:
                 f"condition.bins={cfg.condition.bins} must be >= {least} for "
                 f"condition.kind={cfg.condition.kind}")
     require(int(cfg.data.batch_size) >= 1, f"data.batch_size={cfg.data.batch_size} must be >= 1")
-    require(int(cfg.trainer.max_epochs) >= 1, f"trainer.max_epochs={cfg.trainer.max_epochs} must be >= 1")
+    TrainerSpec.from_config(OmegaConf.to_container(cfg.trainer, resolve=True))
     require(int(cfg.image_every_n_epochs) >= 0, "image_every_n_epochs must be >= 0")
     model_dict = OmegaConf.to_container(cfg.model, resolve=True)
     # Building the specs checks channels, resolution divisibility and the critic layer.
@@ -348,7 +348,7 @@ class PredictionImages(Callback):
 
 
 # -- the entry point ------------------------------------------------------------------------
-def _progress_bar(setting) -> bool:
+def _progress_bar(setting: bool | str) -> bool:
     """`auto`: Lightning's bar only on a terminal; a log file keeps the one line per epoch."""
     if setting == "auto":
         return sys.stderr.isatty()
@@ -358,21 +358,8 @@ def _progress_bar(setting) -> bool:
 
 
 def _trainer_kwargs(cfg: DictConfig) -> dict:
-    t = cfg.trainer
-    kwargs = dict(
-        accelerator=str(t.accelerator), devices=t.devices, num_nodes=int(t.get("num_nodes", 1)),
-        strategy=str(t.get("strategy", "auto")), max_epochs=int(t.max_epochs),
-        deterministic=bool(t.deterministic), precision=t.get("precision", 32),
-        log_every_n_steps=int(t.get("log_every_n_steps", 10)),
-        check_val_every_n_epoch=int(t.get("check_val_every_n_epoch", 1)),
-        enable_progress_bar=_progress_bar(t.enable_progress_bar),
-        enable_model_summary=bool(t.get("enable_model_summary", False)),
-        num_sanity_val_steps=0,
-    )
-    for key in ("max_time", "limit_train_batches", "limit_val_batches"):
-        if t.get(key) is not None:
-            kwargs[key] = t[key]
-    return kwargs
+    spec = TrainerSpec.from_config(OmegaConf.to_container(cfg.trainer, resolve=True))
+    return spec.lightning_kwargs(_progress_bar(spec.enable_progress_bar))
 
 
 def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: bool,
@@ -399,7 +386,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     model_dir = Path(str(cfg.paths.model_dir))
     resume = _resume_path(cfg, model_dir)
     _check_fresh_start(cfg, model_dir, resume)
-    if cfg.trainer.get("threads"):
+    if cfg.trainer.threads:
         torch.set_num_threads(int(cfg.trainer.threads))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
 
@@ -457,7 +444,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     if logger is not None and trainer.is_global_zero:
         _log_artifacts(logger, model_dir)
         if cfg.logger.register_model and (model_dir / GENERATOR_FILE).is_file():
-            from defonet.registry import log_and_register
+            from defonet.tracking.models import log_and_register
 
             registered = log_and_register(str(cfg.logger.tracking_uri), run_id,
                                           model_dir / GENERATOR_FILE, str(cfg.experiment_name),

@@ -1,4 +1,5 @@
-"""The IcGAN's loss weights and optimiser schedule as typed specs (conf/loss, conf/optim).
+"""How the IcGAN trains, as typed specs: loss weights (conf/loss), optimiser schedule
+(conf/optim) and the Lightning trainer (conf/trainer).
 
 Built once from the composed config and validated once, like `GeneratorSpec`; the YAML is the
 only home of their values (`defonet.config.spec_from_mapping` requires every key).
@@ -90,3 +91,53 @@ class OptimSpec:
     @classmethod
     def from_config(cls, optim_cfg: Mapping) -> OptimSpec:
         return spec_from_mapping(cls, optim_cfg, "optim")
+
+
+@dataclass(frozen=True)
+class TrainerSpec:
+    accelerator: str
+    devices: int | str
+    num_nodes: int
+    strategy: str
+    max_epochs: int
+    #: wall-clock cap "DD:HH:MM:SS" (a capped run is no longer bit-reproducible); None = none
+    max_time: str | None
+    deterministic: bool
+    precision: int | str
+    #: torch CPU threads; None = torch's default
+    threads: int | None
+    log_every_n_steps: int
+    check_val_every_n_epoch: int
+    limit_train_batches: int | float | None
+    limit_val_batches: int | float | None
+    #: true, false or "auto" (a terminal only)
+    enable_progress_bar: bool | str
+    enable_model_summary: bool
+
+    def __post_init__(self) -> None:
+        require(self.max_epochs >= 1, f"trainer.max_epochs={self.max_epochs} must be >= 1")
+        require(self.num_nodes >= 1, f"trainer.num_nodes={self.num_nodes} must be >= 1")
+        require(self.threads is None or self.threads >= 1,
+                f"trainer.threads={self.threads} must be >= 1 or null")
+        require(self.enable_progress_bar in (True, False, "auto"),
+                f"trainer.enable_progress_bar={self.enable_progress_bar!r} is not true, false "
+                "or auto")
+
+    @classmethod
+    def from_config(cls, trainer_cfg: Mapping) -> TrainerSpec:
+        return spec_from_mapping(cls, trainer_cfg, "trainer")
+
+    def lightning_kwargs(self, progress_bar: bool) -> dict:
+        """The `lightning.Trainer` arguments (no sanity validation: the first real validation
+        comes one epoch later, and a 2-core run cannot spare the extra pass)."""
+        kwargs = dict(accelerator=self.accelerator, devices=self.devices,
+                      num_nodes=self.num_nodes, strategy=self.strategy,
+                      max_epochs=self.max_epochs, deterministic=self.deterministic,
+                      precision=self.precision, log_every_n_steps=self.log_every_n_steps,
+                      check_val_every_n_epoch=self.check_val_every_n_epoch,
+                      enable_progress_bar=progress_bar,
+                      enable_model_summary=self.enable_model_summary, num_sanity_val_steps=0)
+        for key in ("max_time", "limit_train_batches", "limit_val_batches"):
+            if getattr(self, key) is not None:
+                kwargs[key] = getattr(self, key)
+        return kwargs

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from defonet import outputs
-from defonet.sweeps import tracking
 from defonet.sweeps.spec import SweepSpec
+from defonet.tracking import studies as tracking
 
 
 def aggregate_by(trials: Sequence, group_by: str, metrics: Sequence[str],

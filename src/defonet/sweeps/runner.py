@@ -31,9 +31,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from defonet.config import compose
 from defonet.errors import ConfigError, UserError, one_line
-from defonet.sweeps import tracking
 from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
-from defonet.tracking import redact_credentials
+from defonet.tracking import redact_credentials, run_exists
+from defonet.tracking import studies as tracking
 
 log = logging.getLogger(__name__)
 
@@ -320,7 +320,7 @@ def fail_dead_trials(study, client) -> list[int]:
             continue  # someone else finished it meanwhile
         failed.append(trial.number)
         run_id = attrs.get(tracking.RUN_ID_ATTR)
-        if run_id and tracking.run_exists(client, run_id):
+        if run_id and run_exists(client, run_id):
             tracking.close_trial_run(client, run_id, "FAIL", error="worker killed; retried")
         _retry_callback(None)(study, study._storage.get_trial(trial._trial_id))
         log.warning("trial %d: its worker (pid %s) is gone; marked failed and re-enqueued",
@@ -333,7 +333,7 @@ def ensure_parent_run(spec: SweepSpec, study, created: bool, client, experiment_
     """The study's parent run: created by the worker that created the study, else awaited."""
     if not created:
         existing = study.user_attrs.get(PARENT_ATTR) or _await_parent(study)
-        if existing and tracking.run_exists(client, existing):
+        if existing and run_exists(client, existing):
             return existing
     tags = {"optuna.storage": redact_credentials(spec.storage), "optuna.sampler": spec.sampler}
     run_id = tracking.create_parent_run(client, experiment_id, spec.study_name, tags, params)
@@ -523,7 +523,7 @@ class _TrialContext:
         self.last_failed = state == "FAIL"
         self.last_error = frozen.user_attrs.get(ERROR_ATTR, "")
         run_id = frozen.user_attrs.get(tracking.RUN_ID_ATTR)
-        if run_id and tracking.run_exists(self.client, run_id):
+        if run_id and run_exists(self.client, run_id):
             tracking.close_trial_run(self.client, run_id, state, frozen.value,
                                      frozen.user_attrs.get(ERROR_ATTR))
         if frozen.value is not None:
@@ -543,7 +543,7 @@ class _TrialContext:
             return
         frozen = study._storage.get_trial(trial._trial_id)
         run_id = frozen.user_attrs.get(tracking.RUN_ID_ATTR)
-        if run_id and tracking.run_exists(self.client, run_id):
+        if run_id and run_exists(self.client, run_id):
             tracking.close_trial_run(self.client, run_id, state, error=reason)
         if frozen.state == TrialState.FAIL:
             _retry_callback(None)(study, frozen)

@@ -15,8 +15,8 @@ from pathlib import Path
 from urllib.parse import unquote
 
 from defonet.errors import one_line
+from defonet.tracking import PARENT_RUN_TAG
 
-PARENT_TAG = "mlflow.parentRunId"
 ROLE_TAG = "defonet.role"
 STUDY_TAG = "optuna.study_name"
 TRIAL_TAG = "optuna.trial_number"
@@ -54,16 +54,6 @@ def experiment_id_for(client, name: str, tracking_uri: str) -> str:
         if experiment is None:
             raise
         return experiment.experiment_id
-
-
-def run_exists(client, run_id: str | None) -> bool:
-    if not run_id:
-        return False
-    try:
-        client.get_run(run_id)
-    except Exception:
-        return False
-    return True
 
 
 def create_parent_run(client, experiment_id: str, study_name: str, tags: dict, params: dict) -> str:
@@ -128,8 +118,8 @@ def make_trial_run_tagger(trial, parent_run_id: str, study_name: str, tracking_u
                 trial.set_user_attr(RUN_ID_ATTR, run_id)
                 client = client_for(tracking_uri)
                 tags = client.get_run(run_id).data.tags
-                if tags.get(PARENT_TAG) != parent_run_id:
-                    client.set_tag(run_id, PARENT_TAG, parent_run_id)
+                if tags.get(PARENT_RUN_TAG) != parent_run_id:
+                    client.set_tag(run_id, PARENT_RUN_TAG, parent_run_id)
                 client.set_tag(run_id, STUDY_TAG, study_name)
                 client.set_tag(run_id, TRIAL_TAG, str(trial.number))
                 client.set_tag(run_id, ROLE_TAG, "trial")

@@ -1,4 +1,6 @@
-"""MLflow set-up (docs/architecture.md): tracking URI, experiment, run tags, artifacts, figures.
+"""MLflow, in one package (docs/architecture.md): this module sets up a training run (tracking
+URI, experiment, tags, params, figures); `studies` keeps a sweep's parent and trial runs;
+`models` logs, registers and loads trained generators as MLflow models.
 
 The default store is embedded: `sqlite:///mlflow.db` with artifacts in `mlartifacts/` (MLflow
 rejects plain-folder stores now). Both come from the config, whose defaults read the
@@ -87,11 +89,17 @@ def loggable_params(flat: Mapping[str, object]) -> dict[str, str]:
     return out
 
 
-def run_exists(tracking_uri: str, run_id: str) -> bool:
-    from mlflow.tracking import MlflowClient
+def run_exists(client_or_uri, run_id: str | None) -> bool:
+    """Whether the store (an `MlflowClient` or a tracking URI) holds a run with this id."""
+    if not run_id:
+        return False
+    client = client_or_uri
+    if isinstance(client_or_uri, str):
+        from mlflow.tracking import MlflowClient
 
+        client = MlflowClient(tracking_uri=client_or_uri)
     try:
-        MlflowClient(tracking_uri=tracking_uri).get_run(run_id)
+        client.get_run(run_id)
     except Exception:  # unknown run, other store
         return False
     return True
