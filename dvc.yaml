@@ -108,6 +108,7 @@ stages:
     deps:
       - src/report.py
       - src/defonet/evaluation/report.py
+      - src/defonet/evaluation/markdown.py
       - reports/eval/bridge/metrics.json
       - reports/eval/foam/metrics.json
       - reports/eval/generalisation/metrics.json

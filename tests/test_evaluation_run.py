@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 from defonet.data.dataset import ConditionField, Sample, open_dataset, write_dataset
 from defonet.errors import DataError
-from defonet.evaluation import baselines, report
+from defonet.evaluation import baselines, mlflow_io, report, scoring
 from defonet.evaluation.settings import EvaluationSpec
 from defonet.geometry.grid import GridSpec
 from factories import tiny_model_cfg
@@ -97,12 +97,12 @@ def oracle(dataset, kind="tsdf"):
     def predict(inputs, raw):
         return np.stack([by_condition[tuple(np.round(r.astype(np.float32), 5))] for r in raw])
 
-    return report.GridMethod("gan", predict, lambda v: binary_of[v.tobytes()], kind)
+    return scoring.GridMethod("gan", predict, lambda v: binary_of[v.tobytes()], kind)
 
 
 def test_a_perfect_model_scores_the_target_bound_and_beats_no_deformation(bridge_dataset):
     seen = []
-    result = report.evaluate_dataset(bridge_dataset, [oracle(bridge_dataset)], batch_size=3,
+    result = scoring.evaluate_dataset(bridge_dataset, [oracle(bridge_dataset)], batch_size=3,
                                      progress=lambda done, total: seen.append((done, total)))
     n_test = len(bridge_dataset.indices("test"))
     assert result.n_samples == n_test
@@ -110,7 +110,7 @@ def test_a_perfect_model_scores_the_target_bound_and_beats_no_deformation(bridge
     assert [done for done, _ in seen] == sorted({min(n_test, k) for k in range(3, n_test + 3, 3)})
     assert {total for _, total in seen} == {n_test}
     assert {len(rows) for rows in result.rows.values()} == {n_test}
-    summaries = report.method_summaries(result)
+    summaries = scoring.method_summaries(result)
     gan, still, beam, bound = (summaries[k] for k in (
         "gan", "no_deformation", "euler_bernoulli", "target_grid"))
     assert gan["iou_mean"] == 1.0 and gan["chamfer_m_mean"] == 0.0
@@ -122,7 +122,7 @@ def test_a_perfect_model_scores_the_target_bound_and_beats_no_deformation(bridge
     fem = np.array([r["fem_max_m"] for r in result.rows["no_deformation"]])
     assert still["deflection_error_m_mean"] == pytest.approx(fem.mean(), rel=1e-3)
     assert beam["deflection_error_m_max"] == pytest.approx(0.0, abs=1e-9)
-    margins = report.margins_over_baselines(summaries)
+    margins = scoring.margins_over_baselines(summaries)
     assert margins["no_deformation"]["model_beats_baseline"] is True
     assert margins["no_deformation"]["improvement_vox"] == pytest.approx(
         still["deflection_error_vox_mean"] - bound["deflection_error_vox_mean"])
@@ -179,7 +179,7 @@ def test_evaluate_experiment_writes_metrics_plots_summary_and_logs_to_mlflow(
     tiny_checkpoint(model_dir / "generator.pt", bridge_dataset)
     tiny_checkpoint(tmp_path / "models" / "bridge_ae" / "generator.pt", bridge_dataset)
     # As training leaves them: the run id in a file, per-epoch curves only in MLflow.
-    (model_dir / report.TRAINING_RUN_ID_FILE).write_text(run_id + "\n")
+    (model_dir / mlflow_io.TRAINING_RUN_ID_FILE).write_text(run_id + "\n")
     (model_dir / "train_metrics.json").write_text(json.dumps({"best": {}, "last": {}}))
     for epoch, value in enumerate([1.2, 0.9, 0.7]):
         client.log_metric(run_id, "val/deflection_error_vox", value, step=epoch)
@@ -222,6 +222,11 @@ def test_evaluate_experiment_writes_metrics_plots_summary_and_logs_to_mlflow(
     summary = (out / "summary.md").read_text()
     assert "Table I" in summary and "conservative" in summary
     assert not list(out.parent.glob("*.partial-*"))
+    # The composed config of the run lies beside its results.
+    import yaml
+
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["experiment_name"] == "bridge" and saved["evaluate"]["batch_size"] == 4
 
     assert metrics["mlflow"] == f"logged to run {run_id}"
     run = client.get_run(run_id)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from defonet.evaluation import report, scenarios
+from defonet.evaluation import markdown, report, scenarios, scoring
 from evaluation_support import scored_row
 
 ENVIRONMENT = {"platform": "Linux-test", "processor": "x86_64", "cpu_count": 2,
@@ -28,10 +28,10 @@ def experiment_metrics(name, scenario, rows, errors_vox):
             "profile": "cpu", "readout_kind": "tsdf", "binary_rule": "IoU at 0.5 on the "
             "conservative rule", "chamfer_rule": "Chamfer: surface voxel centres",
             "grid": {"resolution": 64, "origin_m": [0, 0, 0], "pitch_m": PITCH_M},
-            "methods": methods, "gan_vs_baselines": report.margins_over_baselines(methods),
+            "methods": methods, "gan_vs_baselines": scoring.margins_over_baselines(methods),
             "scenario_tables": scenarios.scenario_tables(scenario, rows),
             "environment": ENVIRONMENT}
-    return report.json_safe(data)
+    return markdown.json_safe(data)
 
 
 def bridge_rows():
@@ -107,7 +107,7 @@ def test_summary_puts_our_tables_beside_the_paper_numbers(eval_root, tmp_path):
 
 def test_experiment_summary_states_rules_and_verdicts(eval_root):
     data = json.loads((eval_root / "bridge" / "metrics.json").read_text())
-    text = report.experiment_markdown(data)
+    text = markdown.experiment_markdown(data)
     assert text.startswith("# Evaluation: bridge")
     assert "conservative" in text and "Table I" in text
     verdict = line_with(text, "| Wood - payload |")
@@ -131,7 +131,7 @@ def test_report_entry_script_writes_the_summary(eval_root, tmp_path):
 
 
 def test_json_safe_turns_nan_into_null():
-    assert report.json_safe({"a": math.nan, "b": [1.0, math.inf]}) == {"a": None, "b": [1.0, None]}
+    assert markdown.json_safe({"a": math.nan, "b": [1.0, math.inf]}) == {"a": None, "b": [1.0, None]}
 
 
 def test_imported_data_summary_has_iou_but_no_paper_table():
@@ -140,7 +140,7 @@ def test_imported_data_summary_has_iou_but_no_paper_table():
             row("no_deformation", math.nan, math.nan, scene="physnet")]
     data = experiment_metrics("physnet", "physnet", rows,
                               {"gan": math.nan, "no_deformation": math.nan})
-    text = report.experiment_markdown(data)
+    text = markdown.experiment_markdown(data)
     assert "Table I" not in text and "No paper table: scenario `physnet`" in text
     assert "No deflection to compare" in text
     assert line_with(text, "| gan |").startswith("| gan | 0.900 |")

@@ -93,9 +93,9 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     loaded = load_generator(result.checkpoint_path, expect_model="slim")
     assert loaded.output_kind == "tsdf" and loaded.grid.resolution == R
     # evaluation finds this run from what training left in the model dir (to log onto it)
-    from defonet.evaluation.report import _mlflow_run_id
+    from defonet.evaluation.mlflow_io import training_run_id
 
-    assert _mlflow_run_id(loaded, result.checkpoint_path.parent) == result.run_id
+    assert training_run_id(loaded, result.checkpoint_path.parent) == result.run_id
     # resuming continues the same MLflow run
     resumed = train(tiny_cfg(dataset, tmp_path, "trainer.max_epochs=3", "ckpt_path=last",
                              "image_every_n_epochs=0"))
