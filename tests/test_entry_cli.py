@@ -25,9 +25,35 @@ def script_main(name: str):
     return runpy.run_path(str(ROOT / "src" / f"{name}.py"), run_name=f"{name}_entry")["main"]
 
 
-def run_script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "src" / f"{name}.py"), *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
+    """`python src/<name>.py ARGS` in this process (its `__main__` block, exit code, both
+    streams): a new interpreter per case would cost ~3 s of imports each."""
+    import contextlib
+    import io
+    import runpy
+
+    out, err = io.StringIO(), io.StringIO()
+    saved, code = sys.argv, 0
+    sys.argv = [str(ROOT / "src" / f"{name}.py"), *args]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(sys.argv[0], run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    finally:
+        sys.argv = saved
+    return subprocess.CompletedProcess([name, *args], code, out.getvalue(), err.getvalue())
+
+
+def test_help_and_a_mistake_behave_the_same_in_a_real_process():
+    script = str(ROOT / "src" / "train.py")
+    shown = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True,
+                           timeout=300, cwd=ROOT)
+    assert shown.returncode == 0 and "model: compact, paper, slim*" in shown.stdout
+    wrong = subprocess.run([sys.executable, script, "--bogus"], capture_output=True, text=True,
+                           timeout=300, cwd=ROOT)
+    assert wrong.returncode == 2 and wrong.stderr.strip().splitlines() == [
+        "train: error: unrecognized arguments: --bogus (see --help)"]
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

@@ -78,7 +78,10 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     run = client.get_run(result.run_id)
     assert run.data.params["loss.alpha"] == "0.85"
     assert run.data.params["model.generator.channels"] == "[8, 16]"
-    assert len(run.data.tags["dataset_hash"]) == 64 and "git_commit" in run.data.tags
+    assert len(run.data.tags["dataset_hash"]) == 64
+    # The commit is MLflow's own source tag (no duplicate of ours); the tree state is ours.
+    assert len(run.data.tags["mlflow.source.git.commit"]) == 40 and "git_commit" not in run.data.tags
+    assert run.data.tags["git_dirty"] in ("true", "false")
     history = client.get_metric_history(result.run_id, "val/deflection_error_vox")
     assert len(history) == 2  # one per epoch
     for name in ("val/iou", "train/gp", "train/loss_d", "train/loss_gan", "train/tsdf_l1",

@@ -33,17 +33,28 @@ def redact_credentials(text: str) -> str:
     return _CREDENTIALS.sub(r"\g<head>:***@", text)
 
 
-def git_commit(repo_dir: str | Path | None = None) -> str:
-    """The checked-out commit (with `-dirty` when the tree has changes), or "unknown"."""
-    cwd = str(repo_dir or Path(__file__).resolve().parents[2])
+#: MLflow's own tag for the commit a run's code came from (the UI links it).
+GIT_COMMIT_TAG = "mlflow.source.git.commit"
+
+
+def _git(args: list[str], repo_dir: str | Path | None) -> str | None:
+    cwd = str(repo_dir or Path(__file__).resolve().parents[3])
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
-                                text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return f"{commit}-dirty" if dirty else commit
+        return None
+
+
+def git_commit(repo_dir: str | Path | None = None) -> str | None:
+    """The checked-out commit of defonet's own tree, or None outside git."""
+    return _git(["rev-parse", "HEAD"], repo_dir) or None
+
+
+def git_dirty(repo_dir: str | Path | None = None) -> bool | None:
+    """Whether that tree has uncommitted changes to tracked files (None: no git)."""
+    status = _git(["status", "--porcelain", "--untracked-files=no"], repo_dir)
+    return None if status is None else bool(status)
 
 
 def artifact_uri(location: str | Path) -> str:
@@ -56,7 +67,16 @@ def artifact_uri(location: str | Path) -> str:
 
 def run_tags(dataset_hash: str, scenario: str, parent_run_id: str | None = None,
              extra: Mapping[str, str] | None = None) -> dict[str, str]:
-    tags = {"git_commit": git_commit(), "dataset_hash": dataset_hash, "scenario": scenario}
+    # The commit goes in MLflow's own tag, not a second one of ours: MLflow fills it only when
+    # the main script lies in a git tree (not under pytest or a notebook), and a run's tags
+    # win over the ones it infers, so every run has exactly one, defonet's tree's commit.
+    # Whether that tree had changes MLflow does not say: `git_dirty`.
+    tags = {"dataset_hash": dataset_hash, "scenario": scenario}
+    commit, dirty = git_commit(), git_dirty()
+    if commit:
+        tags[GIT_COMMIT_TAG] = commit
+    if dirty is not None:
+        tags["git_dirty"] = str(dirty).lower()
     if parent_run_id:
         # MLflow's own nesting tag: the UI shows the run under its parent (one per sweep study).
         tags[PARENT_RUN_TAG] = parent_run_id
