@@ -86,6 +86,17 @@ def require(condition: bool, message: str) -> None:
         raise ConfigError(message)
 
 
+class FromConfig:
+    """Mixin for a frozen spec dataclass read from one config block (`CONFIG_KEY`, e.g.
+    "loss"): `from_config(node)` builds it with `spec_from_mapping`."""
+
+    CONFIG_KEY = ""
+
+    @classmethod
+    def from_config(cls, node: Mapping):
+        return spec_from_mapping(cls, node, cls.CONFIG_KEY)
+
+
 def plain_mapping(node: Mapping) -> dict:
     """A config node as a plain dict (mandatory `???` values stay as the string)."""
     if isinstance(node, DictConfig):

@@ -5,15 +5,16 @@ Built once and validated once; conf/evaluate.yaml is the only home of its values
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
-from defonet.config import require, spec_from_mapping
+from defonet.config import FromConfig, require
 from defonet.physics.loads import TURTLEBOT2_CLEARANCE_M
 
 
 @dataclass(frozen=True)
-class EvaluationSpec:
+class EvaluationSpec(FromConfig):
+    CONFIG_KEY = "evaluate"
+
     split: str
     checkpoint: str
     #: the autoencoder-alone baseline; None or a missing file skips it
@@ -41,6 +42,3 @@ class EvaluationSpec:
     def robot_clearance_m(self) -> float:
         return TURTLEBOT2_CLEARANCE_M if self.clearance_m is None else self.clearance_m
 
-    @classmethod
-    def from_config(cls, evaluate_cfg: Mapping) -> EvaluationSpec:
-        return spec_from_mapping(cls, evaluate_cfg, "evaluate")

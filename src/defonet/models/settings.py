@@ -7,15 +7,16 @@ only home of their values (`defonet.config.spec_from_mapping` requires every key
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
-from defonet.config import require, spec_from_mapping
+from defonet.config import FromConfig, require
 from defonet.models.losses import INTERPOLATION
 
 
 @dataclass(frozen=True)
-class LossSpec:
+class LossSpec(FromConfig):
+    CONFIG_KEY = "loss"
+
     name: str
     #: weighted BCE: weight of occupied voxels (1 − alpha for empty ones)
     alpha: float
@@ -47,13 +48,12 @@ class LossSpec:
     def adversarial(self) -> bool:
         return self.beta < 1.0
 
-    @classmethod
-    def from_config(cls, loss_cfg: Mapping) -> LossSpec:
-        return spec_from_mapping(cls, loss_cfg, "loss")
 
 
 @dataclass(frozen=True)
-class OptimSpec:
+class OptimSpec(FromConfig):
+    CONFIG_KEY = "optim"
+
     lr_initial: float
     lr_initial_epochs: int
     #: per-epoch factor on `lr` after the initial epochs (1 = constant)
@@ -88,13 +88,12 @@ class OptimSpec:
         diverges (Wasserstein estimate in the hundreds) at rates ~1e-3."""
         return generator_lr if self.critic_lr is None else self.critic_lr
 
-    @classmethod
-    def from_config(cls, optim_cfg: Mapping) -> OptimSpec:
-        return spec_from_mapping(cls, optim_cfg, "optim")
 
 
 @dataclass(frozen=True)
-class TrainerSpec:
+class TrainerSpec(FromConfig):
+    CONFIG_KEY = "trainer"
+
     accelerator: str
     devices: int | str
     num_nodes: int
@@ -123,9 +122,6 @@ class TrainerSpec:
                 f"trainer.enable_progress_bar={self.enable_progress_bar!r} is not true, false "
                 "or auto")
 
-    @classmethod
-    def from_config(cls, trainer_cfg: Mapping) -> TrainerSpec:
-        return spec_from_mapping(cls, trainer_cfg, "trainer")
 
     def lightning_kwargs(self, progress_bar: bool) -> dict:
         """The `lightning.Trainer` arguments (no sanity validation: the first real validation
