@@ -19,7 +19,7 @@ import itertools
 import re
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -228,7 +228,6 @@ class Job:
     overrides: tuple[str, ...]
     #: the swept overrides alone, Hydra's `override_dirname` (`seed=1,loss.beta=0.9`)
     dirname: str
-    extra: tuple[str, ...] = field(default=())
 
 
 def expand_multirun(overrides: Sequence[str]) -> list[Job]:
