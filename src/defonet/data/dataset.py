@@ -44,6 +44,10 @@ MANIFEST = "manifest.json"
 #: The output-marker kind of a dataset folder (defonet.outputs).
 DATASET_KIND = "dataset"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+#: Every sample belongs to one split. Training fits on train and picks its checkpoint (and
+#: its calibrated margin, models.calibration) on val; the evaluation reports on test only.
+SPLITS = ("train", "val", "test")
+TEST_SPLIT = "test"
 
 GRID_ARRAYS_BITS = ("input_bits", "target_bits", "undeformed_bits")
 GRID_ARRAYS_FLOAT = ("target_fraction", "target_tsdf", "undeformed_fraction", "undeformed_tsdf")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet.data.dataset import ConditionField, Sample, check_dataset_out, write_dataset
+from defonet.data.dataset import SPLITS, ConditionField, Sample, check_dataset_out, write_dataset
 from defonet.errors import ConfigError, DataError
 from defonet.geometry.grid import GridSpec
 from defonet.physics.beam import max_deflection_m as beam_max_deflection_m
@@ -37,7 +37,6 @@ from defonet.physics.scenes import BridgeScene, WheelOnFoamScene
 
 log = logging.getLogger(__name__)
 
-SPLITS = ("train", "val", "test")
 #: Strain beyond which linear elasticity stops describing foam well (docs/physics.md).
 LINEAR_STRAIN_LIMIT = 0.2
 

@@ -32,14 +32,13 @@ from typing import ClassVar
 import numpy as np
 import yaml
 
-from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.data.dataset import SPLITS, ConditionField, Sample, write_dataset
 from defonet.data.importers.options import SourceOptions
 from defonet.data.importers.physnet import tsdf_from_binary
 from defonet.errors import DataError, UserError
 from defonet.geometry.grid import GridSpec
 
 RESERVED_COLUMNS = ("name", "split")
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)

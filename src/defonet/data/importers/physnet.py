@@ -27,7 +27,7 @@ from typing import ClassVar
 import numpy as np
 from scipy import ndimage
 
-from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.data.dataset import SPLITS, ConditionField, Sample, write_dataset
 from defonet.data.importers.options import SourceOptions
 from defonet.data.importers.tfrecord import Feature, read_examples
 from defonet.errors import DataError, UserError
@@ -37,7 +37,6 @@ PHYSNET_KEYS = frozenset(
     {"pcl1", "pcl2", "shape1", "shape2", "label", "labelOrigin", "shapel", "label_name"}
 )
 REQUIRED_KEYS = frozenset({"pcl1", "pcl2", "shape1", "shape2", "label"})
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
