@@ -4,7 +4,9 @@ For each case (material × payload × load position) it renders a fresh depth PN
 dataset's plank with the dataset's camera placement and sensor noise model (a new noise seed
 per case; `--clean` renders without noise), writes the camera YAML, runs the
 `defonet predict` CLI as a robot stack would (a subprocess, JSON out), solves the same scene with
-the FEM, and compares max deflection and verdict. The load positions default to ones the
+the FEM, and compares max deflection and verdict. With a calibrated checkpoint it also reports
+whether the FEM value lies in the predicted interval, and the three-way verdict: the check
+fails if any case the FEM calls unsafe is called safe. The load positions default to ones the
 Table-I cases do not use (random training loads are continuous, so no scene is seen twice).
 
     python benchmarks/check_predict_unseen.py --checkpoint models/bridge/generator.pt \
@@ -104,11 +106,18 @@ def main() -> int:
                         "material": material, "payload_kg": payload, "load_position_m": position,
                         "fem_m": truth_m, "fem_safe": truth_m < clearance,
                         "predicted_m": predicted["max_deflection_m"],
-                        "predicted_safe": predicted["verdict"]["safe"], "cli_s": cli_s,
+                        "predicted_safe": predicted["verdict"]["safe"],
+                        "status": predicted["verdict"]["status"],
+                        "interval_m": predicted["verdict"].get("interval_m"), "cli_s": cli_s,
                     })
                     print(f"{material} {payload:g} kg @ {position:g} m: FEM {truth_m * 100:.2f} cm, "
                           f"predicted {predicted['max_deflection_m'] * 100:.2f} cm", flush=True)
-    right = sum(r["fem_safe"] == r["predicted_safe"] for r in rows)
+    right = sum(r["fem_safe"] == (r["predicted_m"] < clearance) for r in rows)
+    calibrated = all(r["interval_m"] is not None for r in rows)
+    unsafe_called_safe = sum((not r["fem_safe"]) and r["status"] == "safe" for r in rows)
+    inside = sum(r["interval_m"] is not None and r["interval_m"][0] <= r["fem_m"]
+                 and (r["interval_m"][1] is None or r["fem_m"] <= r["interval_m"][1])
+                 for r in rows)
     lines = [
         "# `defonet predict` on unseen bridge scenes vs the FEM",
         "",
@@ -117,25 +126,44 @@ def main() -> int:
         "the CLI's JSON, the FEM of the same scene; "
         f"clearance {clearance * 100:.1f} cm.",
         "",
-        "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | verdict | predicted − clearance (cm) | CLI s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| material | payload (kg) | load at (m) | FEM (cm) | FEM verdict | predicted (cm) | point verdict | interval (cm) | verdict | predicted − clearance (cm) | CLI s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         word = {True: "safe", False: "UNSAFE"}
-        mark = "" if r["fem_safe"] == r["predicted_safe"] else " ✗"
+        point_safe = r["predicted_m"] < clearance
+        mark = "" if r["fem_safe"] == point_safe else " ✗"
+        status_mark = " ✗" if (not r["fem_safe"]) and r["status"] == "safe" else ""
         lines.append(f"| {r['material']} | {r['payload_kg']:g} | {r['load_position_m']:g} | "
                      f"{r['fem_m'] * 100:.2f} | {word[r['fem_safe']]} | {r['predicted_m'] * 100:.3f} | "
-                     f"{word[r['predicted_safe']]}{mark} | "
+                     f"{word[point_safe]}{mark} | {_interval_cm(r['interval_m'])} | "
+                     f"{r['status']}{status_mark} | "
                      f"{(r['predicted_m'] - clearance) * 100:+.3f} | {r['cli_s']:.1f} |")
     closest = min(rows, key=lambda r: abs(r["predicted_m"] - clearance))
     lines += ["", f"Verdicts matching the FEM: **{right}/{len(rows)}**. Closest call: "
               f"{closest['material']} {closest['payload_kg']:g} kg at {closest['load_position_m']:g} m, "
               f"predicted {closest['predicted_m'] * 100:.3f} cm against the "
               f"{clearance * 100:.1f} cm clearance (FEM {closest['fem_m'] * 100:.2f} cm).", ""]
+    if calibrated:
+        counts = {s: sum(r["status"] == s for r in rows) for s in ("safe", "unsafe", "uncertain")}
+        lines += [f"Calibrated intervals: the FEM value inside the interval in **{inside}/"
+                  f"{len(rows)}** cases; three-way verdicts {counts['safe']} safe, "
+                  f"{counts['unsafe']} unsafe, {counts['uncertain']} uncertain; FEM-unsafe "
+                  f"cases called safe: **{unsafe_called_safe}**.", ""]
+    else:
+        lines += ["The checkpoint holds no calibration: no interval, point verdicts only.", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
-    print(f"{right}/{len(rows)} verdicts match the FEM -> {args.out}")
-    return 0 if right == len(rows) else 1
+    print(f"{right}/{len(rows)} point verdicts match the FEM; FEM-unsafe called safe: "
+          f"{unsafe_called_safe} -> {args.out}")
+    return 0 if right == len(rows) and unsafe_called_safe == 0 else 1
+
+
+def _interval_cm(interval) -> str:
+    if interval is None:
+        return "—"
+    high = "∞" if interval[1] is None else f"{interval[1] * 100:.2f}"
+    return f"{interval[0] * 100:.2f}–{high}"
 
 
 if __name__ == "__main__":

@@ -32,6 +32,19 @@ overwrite: false
 monitor:
   metric: val/deflection_error_vox
   mode: min
+# After training, the exported generator's max-deflection error on the held-out validation
+# split gives a split-conformal margin stored in generator.pt: predictions then carry a
+# (1 - alpha) interval and a safe / unsafe / uncertain verdict (docs/calibration.md).
+# alpha null = no margin. score relative: the half-width grows with the predicted sag,
+# q * (sag + scale_floor_voxels voxels), as the readout's error does (measured: a constant
+# margin sized by the largest loads is 1.5x wider at the bridge's clearance); absolute: q.
+# group_by (e.g. material) = a margin per value of that condition.
+calibration:
+  alpha: 0.1
+  split: ${data.val_split}
+  score: relative
+  scale_floor_voxels: 1.0
+  group_by: null
 # An input / prediction / target image goes to MLflow every N epochs (0 = never).
 image_every_n_epochs: 5
 

@@ -57,22 +57,27 @@ def top_view(binary: np.ndarray) -> np.ndarray:
     return view
 
 
-def make_dataset(path, n_train=24, n_val=8, seed=0, resolution=R):
+def make_dataset(path, n_train=24, n_val=8, seed=0, resolution=R, n_test=0):
+    """Samples s000.. in order: n_train train, n_val val, then n_test test. The meta's
+    `max_deflection_m` is the sag profile's peak, the "FEM" truth a calibration reads."""
     rng = np.random.default_rng(seed)
     und_fraction, und_binary, und_tsdf = slab_grids(np.zeros(R))
     samples = []
-    for i in range(n_train + n_val):
+    for i in range(n_train + n_val + n_test):
         material = ("plywood", "aluminium")[i % 2]
         force_n = float(rng.choice([40.0, 80.0, 120.0]))
         position = float(rng.choice([0.3, 0.5, 0.7]))
-        fraction, binary, tsdf = slab_grids(sag_profile_vox(material, force_n, position))
+        sag_vox = sag_profile_vox(material, force_n, position)
+        fraction, binary, tsdf = slab_grids(sag_vox)
+        split = "train" if i < n_train else "val" if i < n_train + n_val else "test"
         samples.append(Sample(
-            name=f"s{i:03d}", split="train" if i < n_train else "val",
+            name=f"s{i:03d}", split=split,
             input_occupancy=top_view(und_binary), target_fraction=fraction, target_binary=binary,
             undeformed_fraction=und_fraction, undeformed_binary=und_binary,
             condition={"material": material, "force_n": force_n,
                        "load_position_m": position * (SPAN[1] - SPAN[0]) * PITCH_M},
-            target_tsdf=tsdf, undeformed_tsdf=und_tsdf, meta={"scene": "synthetic"},
+            target_tsdf=tsdf, undeformed_tsdf=und_tsdf,
+            meta={"scene": "synthetic", "max_deflection_m": float(sag_vox.max() * PITCH_M)},
         ))
     grid = GridSpec(resolution, (0.0, 0.0, 0.0), PITCH_M)
     return write_dataset(path, samples, grid, FIELDS, samples_per_shard=16)

@@ -75,6 +75,9 @@ TRAIN_OK = ("+experiment=bridge", "data.path={fx}/ds16", "paths.model_dir={cwd}/
             *TINY_TRAIN)
 EVAL_OK = ("+experiment=bridge", "data.path={fx}/ds16", "paths.model_dir={fx}/model16",
            "evaluate.out_dir={cwd}/eval", "evaluate.autoencoder_checkpoint=null")
+CALIBRATE_OK = ("calibrate", "--checkpoint", "{fx}/model16/generator.pt", "--dataset", "{fx}/ds16",
+                "--split", "val", "--alpha", "0.1", "--score", "relative",
+                "--scale-floor-voxels", "1", "--out", "{cwd}/calibrated.pt")
 PREDICT_OK = ("predict", "--checkpoint", "{fx}/ckpt16.pt", "--depth", "{fx}/depth.npy",
               "--camera", "{fx}/camera.yaml", "--material", "plywood", "--payload-kg", "0",
               "--load-position-m", "0.3")
@@ -95,7 +98,12 @@ def override(base: tuple[str, ...], *changes: str) -> tuple[str, ...]:
 
 def predict_with(**changes: str) -> tuple[str, ...]:
     """PREDICT_OK with some `--flag value` pairs replaced or appended."""
-    args = list(PREDICT_OK)
+    return override_flags(PREDICT_OK, **changes)
+
+
+def override_flags(base: tuple[str, ...], **changes: str) -> tuple[str, ...]:
+    """`base` with some `--flag value` pairs replaced or appended."""
+    args = list(base)
     for flag, value in changes.items():
         option = "--" + flag.replace("_", "-")
         if option in args:
@@ -157,6 +165,14 @@ CASES: list[Case] = [
          override(TRAIN_OK, "trainer.threads=many"), r"trainer\.threads"),
     Case("unknown profile (group)", "config", "train", override(TRAIN_OK, "profile=tpu"),
          r"profile"),
+    Case("calibration alpha outside (0, 1)", "config", "train",
+         override(TRAIN_OK, "calibration.alpha=1.5"), r"calibration\.alpha"),
+    Case("calibration on the test split", "config", "train",
+         override(TRAIN_OK, "calibration.split=test"), r"calibration\.split='test'"),
+    Case("calibration on the training split", "config", "train",
+         override(TRAIN_OK, "calibration.split=train"), r"training split"),
+    Case("unknown calibration score", "config", "train",
+         override(TRAIN_OK, "calibration.score=vibes"), r"calibration\.score"),
     Case("multirun over an interval", "config", "train",
          ("-m", *override(TRAIN_OK, "seed=interval(0,1)")), r"interval"),
     Case("unknown command-line flag", "cli", "train", ("--bogus", *TRAIN_OK), r"--bogus"),
@@ -224,6 +240,8 @@ CASES: list[Case] = [
          predict_with(checkpoint="{fx}/ckpt_pickle.pt"), r"ckpt_pickle"),
     Case("model URI against a store that does not exist", "checkpoint", "defonet",
          predict_with(checkpoint="models:/defonet-bridge@best"), r"no MLflow store"),
+    Case("checkpoint with a malformed calibration", "checkpoint", "defonet",
+         predict_with(checkpoint="{fx}/ckpt_badcal.pt"), r"ckpt_badcal.*calibration"),
     Case("truncated checkpoint for evaluation", "checkpoint", "evaluate",
          override(EVAL_OK, "paths.model_dir={fx}/model_truncated"),
          r"model_truncated"),
@@ -252,6 +270,20 @@ CASES: list[Case] = [
          ("assess-bridge", "--material", "plywood", "--length-m", "0.6", "--width-m", "0.3",
           "--thickness-m", "0.006", "--json", "{fx}"), r"output|folder"),
     Case("unknown subcommand", "cli", "defonet", ("fly",), r"fly"),
+    Case("route with an unknown uncertain policy", "cli", "defonet",
+         ("route", "--map", "{fx}/nowhere.yaml", "--uncertain", "ignore"), r"--uncertain"),
+    Case("calibrate onto an existing file", "cli", "defonet",
+         override_flags(CALIBRATE_OK, out="{fx}/ckpt16.pt"), r"ckpt16\.pt exists"),
+    Case("calibrate on the test split", "cli", "defonet",
+         override_flags(CALIBRATE_OK, split="test"), r"validation split"),
+    Case("calibrate with alpha outside (0, 1)", "cli", "defonet",
+         override_flags(CALIBRATE_OK, alpha="1.5"), r"--alpha"),
+    Case("calibrate with a relative score and no floor", "cli", "defonet",
+         override_flags(CALIBRATE_OK, scale_floor_voxels="0"), r"--scale-floor-voxels"),
+    Case("calibrate grouped by a field the samples lack", "cli", "defonet",
+         (*CALIBRATE_OK, "--group-by", "colour"), r"group_by='colour'"),
+    Case("calibrate a checkpoint that is missing", "cli", "defonet",
+         override_flags(CALIBRATE_OK, checkpoint="{fx}/nowhere.pt"), r"nowhere\.pt"),
 ]
 
 
@@ -314,6 +346,15 @@ def _tiny_checkpoint(path: Path, grid, channels=(4, 8)) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     return save_generator(path, generator, model_cfg=model_cfg, encoder=encoder, grid=grid,
                           output_kind="tsdf", condition_fields=fields, extra={})
+
+
+def _with_meta(source: Path, path: Path, **fields) -> None:
+    """A copy of a checkpoint with some header fields replaced."""
+    import torch
+
+    payload = torch.load(source, map_location="cpu", weights_only=True)
+    payload["meta_json"] = json.dumps({**json.loads(payload["meta_json"]), **fields})
+    torch.save(payload, path)
 
 
 def _other_size_checkpoint(source: Path, path: Path) -> None:
@@ -394,6 +435,8 @@ def build_fixtures(fx: Path) -> None:
     _other_size_checkpoint(ckpt, fx / "ckpt_othersize.pt")
     _pickled_checkpoint(ckpt, fx / "ckpt_pickle.pt")
     (fx / "ckpt_truncated.pt").write_bytes(ckpt.read_bytes()[: ckpt.stat().st_size // 2])
+    _with_meta(ckpt, fx / "ckpt_badcal.pt", calibration={"method": "split_conformal",
+                                                         "alpha": 2.0})
     # Evaluation reads <model_dir>/generator.pt; one on another grid, one cut short.
     dataset_grid = GridSpec(16, (0.0, 0.0, 0.0), 0.02)
     _tiny_checkpoint(fx / "model16" / "generator.pt", dataset_grid)

@@ -194,6 +194,20 @@ def test_every_spec_equals_its_yaml_and_holds_no_default_of_its_own(group, optio
                    for f in dataclasses.fields(spec_class)), spec_class.__name__
 
 
+def test_the_calibration_spec_equals_its_yaml_block():
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from defonet.models.settings import CalibrationSpec
+
+    cfg = compose("train", ["+experiment=bridge"])
+    block = OmegaConf.to_container(cfg.calibration, resolve=True)
+    assert dataclasses.asdict(CalibrationSpec.from_config(block)) == block
+    assert block["split"] == cfg.data.val_split  # the validation split, by interpolation
+    assert all(f.default is dataclasses.MISSING for f in dataclasses.fields(CalibrationSpec))
+
+
 @pytest.mark.parametrize("override, culprit", [
     ("~loss.tsdf_band_weight", "loss: missing key(s) ['tsdf_band_weight']"),
     ("~model.generator.decoder_condition", "model.generator: missing key(s) ['decoder_condition']"),
@@ -201,6 +215,10 @@ def test_every_spec_equals_its_yaml_and_holds_no_default_of_its_own(group, optio
     ("loss.critic_steps=1.5", "loss.critic_steps=1.5 is not an integer"),
     ("model.generator.tsdf_head=3", "model.generator.tsdf_head=3 is not true or false"),
     ("optim.critic_lr=fast", "optim.critic_lr='fast' is not a number"),
+    ("calibration.alpha=1.5", "calibration.alpha=1.5 must lie in (0, 1)"),
+    ("calibration.split=test", "calibration.split='test' must be a held-out split other than"),
+    ("calibration.split=train", "calibration.split='train' is the training split"),
+    ("calibration.score=vibes", "calibration.score='vibes' is not one of"),
 ])
 def test_a_missing_unknown_or_mistyped_spec_key_is_one_line(override, culprit):
     cfg = compose("train", ["+experiment=bridge", override])

@@ -47,6 +47,32 @@ def test_unloaded_robot_goes_over_the_foam_and_is_faster():
     assert light.travel_time_s < heavy.travel_time_s
 
 
+@pytest.mark.parametrize("half_width_m, policy, crosses", [
+    (0.001, True, True),     # 10 ± 1 mm: safe, crossed
+    (0.008, True, False),    # 10 ± 8 mm straddles 15 mm: uncertain, an obstacle by default
+    (0.008, False, True),    # ... unless the planner acts on the point estimate (10 mm, safe)
+    (math.inf, True, False),  # an unbounded margin: uncertain
+])
+def test_an_uncertain_region_is_an_obstacle_unless_told_otherwise(half_width_m, policy, crosses):
+    """A model's estimate with its calibrated margin: an interval straddling the clearance
+    makes the foam an obstacle (the safe default), or not when the planner is told to act
+    on the point estimate."""
+    from defonet.planning.safety import Estimate
+
+    terrain = load_terrain(PAPER_MAP)
+
+    def model(region, payload_kg):
+        return Estimate(0.010, half_width_m, 0.9)
+
+    plan = plan_route(terrain, model, payload_kg=0.0, uncertain_is_obstacle=policy)
+    assert ("foam_board" in plan.regions_crossed) == crosses
+    assert plan.obstacles == ([] if crosses else ["foam_board"])
+    expected = "safe" if half_width_m == 0.001 else "uncertain"
+    assert plan.verdicts["foam_board"].status == expected
+    assert plan.to_dict()["uncertain_is_obstacle"] is policy
+    assert expected.upper() in format_route(plan)
+
+
 def test_travel_time_uses_region_speeds():
     terrain = load_terrain(PAPER_MAP)
     plan = plan_route(terrain, layer_compression_sink_m, payload_kg=0.0)

@@ -95,6 +95,13 @@ def test_training_logs_params_metrics_and_artifacts_to_mlflow(dataset, tmp_path)
     # the exported generator is the best epoch's and predicts on the dataset's grid
     loaded = load_generator(result.checkpoint_path, expect_model="slim")
     assert loaded.output_kind == "tsdf" and loaded.grid.resolution == R
+    # ... with its split-conformal margin, measured on the validation split only (8 samples:
+    # at alpha 0.1 the rank 9 exceeds n, so the margin is honestly unbounded)
+    val_names = {s["name"] for s in json.loads((dataset / "manifest.json").read_text())[
+        "samples"] if s["split"] == "val"}
+    assert set(loaded.calibration.samples) == val_names and loaded.calibration.n == 8
+    assert loaded.calibration.alpha == 0.1 and loaded.calibration.quantile == float("inf")
+    assert result.metrics["calibration/quantile"] == float("inf")
     # evaluation finds this run from what training left in the model dir (to log onto it)
     from defonet.evaluation.mlflow_io import training_run_id
 

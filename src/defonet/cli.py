@@ -3,6 +3,7 @@
 - `defonet predict`: depth image + material + load → deformed shape, max deflection, verdict.
 - `defonet assess-bridge`: safe/unsafe for each payload (a trained model, or closed-form physics).
 - `defonet route`: fastest route on a grid map, unsafe deformable regions blocked.
+- `defonet calibrate`: a checkpoint's split-conformal margin from a held-out dataset split.
 
 Every user error is one line on stderr and exit code 2; outputs are computed in full before
 anything is written, and every file is written to a temporary name and renamed into place.
@@ -101,9 +102,34 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a model for regions of KIND (bridge, foam) that carry a depth `view` "
                           "in the map; repeatable")
     cmd.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto")
+    cmd.add_argument("--uncertain", choices=("obstacle", "point-estimate"), default="obstacle",
+                     help="a region whose calibrated interval straddles the clearance: an "
+                          "obstacle (default), or judged by the point estimate alone")
     cmd.add_argument("--png", type=Path, help="write a PNG of the map and the route")
     cmd.add_argument("--json", type=Path, help="write the route as JSON")
     cmd.set_defaults(handler=cmd_route)
+
+    cmd = sub.add_parser("calibrate", help="a checkpoint's split-conformal margin from a "
+                                           "held-out split of its dataset")
+    cmd.add_argument("--checkpoint", type=Path, required=True, help="generator.pt to calibrate")
+    cmd.add_argument("--dataset", type=Path, required=True,
+                     help="the dataset folder it was trained on")
+    cmd.add_argument("--split", required=True,
+                     help="the held-out split to calibrate on (the validation split; never "
+                          "the training or test split)")
+    cmd.add_argument("--alpha", type=_finite, required=True,
+                     help="miscoverage: the interval holds the FEM value with probability "
+                          ">= 1 - alpha (e.g. 0.1)")
+    cmd.add_argument("--score", choices=("absolute", "relative"), required=True,
+                     help="conformity score: |error|, or |error| / (predicted sag + floor) "
+                          "(the training default, conf/train.yaml)")
+    cmd.add_argument("--scale-floor-voxels", type=_finite, default=None,
+                     help="the relative score's floor in voxels (required with relative)")
+    cmd.add_argument("--group-by", default=None,
+                     help="a condition field with a margin per value (e.g. material)")
+    cmd.add_argument("--out", type=Path, required=True,
+                     help="the calibrated checkpoint to write (never an existing file)")
+    cmd.set_defaults(handler=cmd_calibrate)
     return parser
 
 
@@ -213,14 +239,21 @@ def cmd_assess_bridge(args) -> int:
         sag_text = "unknown" if sag is None else f"{sag * 1000:.2f}"
         position = row["load_position_m"]
         position_text = "-" if position is None else f"{position:.3f}"
-        label = "SAFE" if row["verdict"]["safe"] else "UNSAFE"
-        lines.append(f"{row['payload_kg']:>10g} {position_text:>9} {sag_text:>13}  {label}")
+        interval = row["verdict"].get("interval_m")
+        interval_text = "" if interval is None else "  " + _interval_mm(interval)
+        lines.append(f"{row['payload_kg']:>10g} {position_text:>9} {sag_text:>13}  "
+                     f"{row['verdict']['status'].upper()}{interval_text}")
     if args.json is not None:
         write_atomic(args.json, json_bytes({"material": args.material, "source": source,
                                             "clearance_m": clearance_m, "rows": rows}))
         lines.append(f"wrote {args.json}")
     print("\n".join(lines))
     return 0
+
+
+def _interval_mm(interval) -> str:
+    low, high = interval
+    return f"[{low * 1000:.2f}, {'inf' if high is None else f'{high * 1000:.2f}'}] mm"
 
 
 def cmd_route(args) -> int:
@@ -243,7 +276,8 @@ def cmd_route(args) -> int:
             predictors[kind] = Predictor.from_checkpoint(path, precision=args.precision)
         deformation = model_deformation(predictors, args.map.parent, fallback=deformation)
         source = f"model for {', '.join(sorted(predictors))} views, else {source}"
-    plan = plan_route(terrain, deformation, args.payload_kg, _clearance(args))
+    plan = plan_route(terrain, deformation, args.payload_kg, _clearance(args),
+                      uncertain_is_obstacle=args.uncertain == "obstacle")
     if args.json is not None:
         write_atomic(args.json, json_bytes({"map": str(args.map), **plan.to_dict()}))
     if args.png is not None:
@@ -254,6 +288,43 @@ def cmd_route(args) -> int:
         if path is not None:
             print(f"wrote {path}")
     return 0
+
+
+def cmd_calibrate(args) -> int:
+    from defonet.data.dataset import open_dataset
+    from defonet.models.calibration import calibrate_on_split, describe
+    from defonet.models.checkpoint import load_generator, save_calibrated
+
+    _check_outputs(args.out)
+    if args.out.exists():
+        raise UserError(f"--out {args.out} exists; calibrate writes a new file, choose another")
+    if not 0 < args.alpha < 1:
+        raise UserError(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    floor = args.scale_floor_voxels
+    if args.score == "relative" and (floor is None or floor <= 0):
+        raise UserError("--score relative needs a positive --scale-floor-voxels (e.g. 1)")
+    loaded = load_generator(args.checkpoint)
+    dataset = open_dataset(args.dataset)
+    trained_on = loaded.extra.get("dataset_hash")
+    if trained_on is not None and trained_on != dataset.hash:
+        raise UserError(f"{args.checkpoint} was trained on dataset {str(trained_on)[:12]}, "
+                        f"{args.dataset} is {dataset.hash[:12]}: calibrate on its own dataset")
+    calibration = calibrate_on_split(loaded, dataset, args.split, args.alpha, args.score,
+                                     0.0 if floor is None else floor, args.group_by,
+                                     forbidden_splits=_non_calibration_splits(loaded))
+    save_calibrated(args.checkpoint, args.out, calibration)
+    print(f"defonet calibrate: {args.checkpoint} on {args.dataset}")
+    print(describe(calibration))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _non_calibration_splits(loaded) -> tuple[str, ...]:
+    """Splits a margin must never come from: the one the checkpoint trained on, and test."""
+    from defonet.data.dataset import TEST_SPLIT
+    from defonet.models.calibration import trained_split
+
+    return tuple(sorted({trained_split(loaded), TEST_SPLIT}))
 
 
 def main(argv: list[str] | None = None) -> int:

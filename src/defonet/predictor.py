@@ -7,8 +7,13 @@ from defonet.predictor import Predictor
 predictor = Predictor.from_checkpoint("models/bridge/generator.pt")
 result = predictor.predict("depth.png", "camera.yaml", material="plywood", payload_kg=5,
                            load_position_m=0.3, roi=((0, -0.2, -0.1), (0.6, 0.2, 0.05)))
-result.verdict.safe, result.max_deflection_m, result.timings_ms
+result.verdict.status, result.verdict.interval_m, result.max_deflection_m, result.timings_ms
 ```
+
+A checkpoint calibrated on its validation split (models.calibration, docs/calibration.md)
+gives every deflection a split-conformal interval and a three-way verdict: safe, unsafe or
+uncertain (the interval straddles the clearance). An uncalibrated checkpoint gives the point
+verdict and says that it has no interval.
 
 The depth image goes through exactly the dataset's code path (`geometry.depth.load_depth_image`
 then `depth_to_occupancy`: back-project → points inside the region of interest → occupancy on
@@ -24,6 +29,7 @@ itself, not a second network pass.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -37,9 +43,16 @@ import numpy as np
 from defonet import hardware, outputs
 from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
-from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess, check_clearance_m
+from defonet.planning.safety import (
+    TURTLEBOT2_CLEARANCE_M,
+    Estimate,
+    Verdict,
+    assess,
+    check_clearance_m,
+)
 
 Box = tuple[Sequence[float], Sequence[float]]
+NO_CALIBRATION_NOTE = "; no calibrated interval (the checkpoint holds no calibration)"
 
 
 @dataclass
@@ -94,6 +107,12 @@ class PredictionResult:
             lines.append(f"max deflection {self.max_deflection_m * 1000:.1f} mm "
                          f"({self.max_deflection_voxels:.2f} voxels) at x={self.x_m:.3f} m, "
                          f"y={self.y_m:.3f} m")
+            interval = self.verdict.interval_m
+            if interval is not None:
+                high = (f"{interval[1] * 1000:.1f} mm" if math.isfinite(interval[1])
+                        else "unbounded (too few calibration samples)")
+                lines.append(f"interval       {interval[0] * 1000:.1f} mm to {high} "
+                             f"({100 * self.verdict.confidence:.0f}%, split conformal)")
         else:
             lines.append("max deflection unknown (no column seen and predicted)")
         lines.append(f"verdict        {self.verdict.label}: {self.verdict.reason}")
@@ -413,6 +432,23 @@ class Predictor:
         result.timings_ms = timings
         return result
 
+    def verdict(self, sag_m: float, clearance_m: float, condition: Mapping) -> Verdict:
+        """The safety verdict, three-way with the checkpoint's calibrated margin."""
+        calibration = getattr(self.loaded, "calibration", None)  # duck-typed models: none
+        if calibration is None:
+            verdict = assess(sag_m, clearance_m)
+            return dataclasses.replace(verdict, reason=verdict.reason + NO_CALIBRATION_NOTE)
+        return assess(sag_m, clearance_m, calibration.half_width_m(sag_m, condition),
+                      calibration.confidence)
+
+    def estimate(self, sag_m: float, condition: Mapping) -> Estimate:
+        """A deflection with this checkpoint's margin, for the route planner."""
+        calibration = getattr(self.loaded, "calibration", None)  # duck-typed models: none
+        if calibration is None:
+            return Estimate(sag_m)
+        return Estimate(sag_m, calibration.half_width_m(sag_m, condition),
+                        calibration.confidence)
+
     def _readout(self, output, occupancy_in, points, condition, clearance) -> PredictionResult:
         from defonet.geometry.readout import surface_heights_m
 
@@ -426,7 +462,8 @@ class Predictor:
             output_kind=self.loaded.output_kind,
             occupancy=np.asarray(self.loaded.occupancy(output), dtype=bool),
             max_deflection_m=sag_m, max_deflection_voxels=sag_m / grid.pitch_m,
-            x_m=x_m, y_m=y_m, verdict=assess(sag_m, clearance), condition=condition,
+            x_m=x_m, y_m=y_m, verdict=self.verdict(sag_m, clearance, condition),
+            condition=condition,
             n_points=int(len(points)), observed_top_m=observed_top, predicted_top_m=predicted_top,
         )
 
@@ -472,12 +509,13 @@ def model_deformation(predictors: Mapping[str, Predictor], map_dir: str | Path,
     the map file) is predicted from that depth view: a bridge with the robot at
     `load_position_m` (default mid-span, the worst place), a foam board under each wheel kind
     (the worst counts, as in the paper). Other regions go to `fallback` (e.g. closed forms).
-    An unknown result (NaN) stays NaN, which the safety check treats as unsafe.
+    An unknown result (NaN) stays NaN, which the safety check treats as unsafe. A calibrated
+    checkpoint's margin comes along (an `Estimate`), so the planner sees uncertain verdicts.
     """
     map_dir = Path(map_dir)
-    cache: dict[tuple[str, float], float] = {}
+    cache: dict[tuple[str, float], Estimate] = {}
 
-    def deformation(region, payload_kg: float) -> float:
+    def deformation(region, payload_kg: float) -> float | Estimate:
         view = region.params.get("view")
         predictor = predictors.get(region.kind)
         if view is None or predictor is None:
@@ -496,14 +534,17 @@ def model_deformation(predictors: Mapping[str, Predictor], map_dir: str | Path,
         # the board's thickness comes from the map.
         wheels = ("castor", "side") if region.kind == "foam" else (None,)
         extra = {"thickness_m": region.thickness_m} if region.kind == "foam" else {}
-        sags = [
+        results = [
             predictor.predict(map_dir / view["depth"], map_dir / view["camera"],
                               material=region.material, payload_kg=payload_kg,
                               load_position_m=position, roi=view.get("roi"),
-                              wheel=wheel, **extra).max_deflection_m
+                              wheel=wheel, **extra)
             for wheel in wheels
         ]
-        cache[key] = math.nan if any(math.isnan(s) for s in sags) else max(sags)
+        sags = [r.max_deflection_m for r in results]
+        worst = results[int(np.argmax(sags))] if not any(math.isnan(s) for s in sags) else None
+        cache[key] = (Estimate(math.nan) if worst is None
+                      else predictor.estimate(worst.max_deflection_m, worst.condition))
         return cache[key]
 
     return deformation

@@ -38,7 +38,7 @@ from defonet.models.checkpoint import save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
-from defonet.models.settings import LossSpec, OptimSpec, TrainerSpec
+from defonet.models.settings import CalibrationSpec, LossSpec, OptimSpec, TrainerSpec
 
 GENERATOR_FILE = "generator.pt"
 METRICS_FILE = "train_metrics.json"
@@ -96,6 +96,11 @@ def validate_config(cfg: DictConfig) -> None:
                 f"condition.kind={cfg.condition.kind}")
     require(int(cfg.data.batch_size) >= 1, f"data.batch_size={cfg.data.batch_size} must be >= 1")
     TrainerSpec.from_config(OmegaConf.to_container(cfg.trainer, resolve=True))
+    calibration = CalibrationSpec.from_config(OmegaConf.to_container(cfg.calibration,
+                                                                     resolve=True))
+    require(calibration.split != cfg.data.train_split,
+            f"calibration.split={calibration.split!r} is the training split: a margin measured "
+            f"on training samples is too narrow (use the validation split)")
     require(int(cfg.image_every_n_epochs) >= 0, "image_every_n_epochs must be >= 0")
     model_dict = OmegaConf.to_container(cfg.model, resolve=True)
     # Building the specs checks channels, resolution divisibility and the critic layer.
@@ -265,7 +270,8 @@ class GeneratorExport(Callback):
             model_cfg=self.model_cfg, encoder=dm.encoder, grid=dm.grid,
             output_kind=pl_module.output_kind, condition_fields=dm.condition_fields,
             extra={"dataset_hash": self.dataset_hash, "epoch": self.best_epoch,
-                   self.monitor: self.best, "loss": dict(pl_module.loss_cfg)},
+                   self.monitor: self.best, "loss": dict(pl_module.loss_cfg),
+                   "train_split": dm.train_split, "val_split": dm.val_split},
         )
 
     def _write_metrics(self, epoch: int, metrics: dict) -> None:
@@ -441,6 +447,12 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     metrics = _floats(trainer.callback_metrics)
     metrics.update({"best/" + k: v for k, v in export.best_metrics.items()})
     metrics["samples_per_s"] = export.samples_per_s
+    if trainer.is_global_zero and (model_dir / GENERATOR_FILE).is_file():
+        margin = _calibrate(cfg, model_dir / GENERATOR_FILE, datamodule)
+        if margin is not None:
+            metrics["calibration/quantile"] = margin
+            if logger is not None and math.isfinite(margin):
+                logger.log_metrics({"calibration/quantile": margin})
     if logger is not None and trainer.is_global_zero:
         _log_artifacts(logger, model_dir)
         if cfg.logger.register_model and (model_dir / GENERATOR_FILE).is_file():
@@ -454,6 +466,26 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
                   file=sys.stderr, flush=True)
     return TrainResult(monitor_value=float(export.best), checkpoint_path=model_dir / GENERATOR_FILE,
                        run_id=run_id, metrics=metrics)
+
+
+def _calibrate(cfg: DictConfig, path: Path, datamodule: DefoDataModule) -> float | None:
+    """Measure the exported generator's split-conformal margin and store it in `path`
+    (rewritten atomically); the pooled quantile, or None when calibration is off."""
+    from defonet.data.dataset import TEST_SPLIT
+    from defonet.models.calibration import calibrate_on_split, describe
+    from defonet.models.checkpoint import load_generator, save_calibrated
+
+    spec = CalibrationSpec.from_config(OmegaConf.to_container(cfg.calibration, resolve=True))
+    if spec.alpha is None:
+        return None
+    calibration = calibrate_on_split(
+        load_generator(path), datamodule.dataset, spec.split, spec.alpha, spec.score,
+        spec.scale_floor_voxels, spec.group_by,
+        forbidden_splits=(datamodule.train_split, TEST_SPLIT))
+    save_calibrated(path, path, calibration)
+    print(f"{cfg.experiment_name}: {describe(calibration)}, stored in {path}", file=sys.stderr,
+          flush=True)
+    return calibration.quantile
 
 
 def _log_params(logger, params: dict[str, str]) -> None:

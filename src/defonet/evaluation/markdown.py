@@ -179,6 +179,33 @@ def scenario_markdown(metrics_json: dict) -> list[str]:
     return lines
 
 
+def intervals_markdown(metrics_json: dict) -> list[str]:
+    """The calibrated intervals on the evaluated split: coverage beside the nominal level."""
+    intervals = metrics_json.get("intervals") or {}
+    if not intervals:
+        return []
+    lines = ["| method | nominal | coverage | n | width at clearance (cm) | median width (cm) | "
+             "safe / unsafe / uncertain | FEM-unsafe called safe |", "|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for method in _method_order(intervals):
+        entry = intervals[method]
+        if not entry.get("calibrated"):
+            notes.append(f"- {method}: {entry.get('note')}.")
+            continue
+        counts = entry["verdicts"]
+        lines.append(
+            f"| {method} | {_fmt(100 * entry['nominal'], 0)}% | "
+            f"{_fmt(None if entry['coverage'] is None else 100 * entry['coverage'], 1)}% | "
+            f"{entry['n']} | {_fmt(entry['width_at_clearance_cm'])} | "
+            f"{_fmt(entry['median_width_cm'])} | {counts['safe']} / {counts['unsafe']} / "
+            f"{counts['uncertain']} | {entry['fem_unsafe_called_safe']} of "
+            f"{entry['fem_unsafe']} |")
+    lines += ["", "Split-conformal intervals from each checkpoint's calibration (its validation "
+              "split, disjoint from these samples); width = the full interval, 2 × half-width. "
+              "A verdict is uncertain when the interval straddles the clearance."] + notes
+    return lines
+
+
 def experiment_markdown(metrics_json: dict) -> str:
     env = metrics_json.get("environment", {})
     lines = [
@@ -195,6 +222,8 @@ def experiment_markdown(metrics_json: dict) -> str:
         "## Methods", "", *methods_markdown(metrics_json), "",
         "## GAN vs baselines (mean max-deflection error)", "", *margins_markdown(metrics_json), "",
         "## Scenario", "", *scenario_markdown(metrics_json), "",
+        *(["## Calibrated intervals (split conformal)", "", *intervals_markdown(metrics_json), ""]
+          if metrics_json.get("intervals") else []),
         *targets_markdown({metrics_json["experiment"]: metrics_json}),
     ]
     plots_written = metrics_json.get("plots", [])
@@ -268,7 +297,8 @@ def summary_markdown(experiments: dict[str, dict], environment: dict | None = No
         lines += [f"## {name}", "", f"{data.get('n_samples')} test samples, readout "
                   f"`{data.get('readout_kind')}`. {data.get('binary_rule')}.", "",
                   *methods_markdown(data), "", "GAN vs baselines:", "",
-                  *margins_markdown(data), "", *scenario_markdown(data), ""]
+                  *margins_markdown(data), "", *scenario_markdown(data), "",
+                  *intervals_markdown(data), ""]
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from defonet import outputs
 from defonet.errors import ConfigError, DataError
 from defonet.evaluation import metrics, plots, scenarios
+from defonet.evaluation.coverage import coverage_tables
 from defonet.evaluation.markdown import experiment_markdown, json_safe, scale, summary_markdown
 from defonet.evaluation.mlflow_io import log_to_mlflow, mlflow_history, training_run_id
 from defonet.evaluation.scoring import (
@@ -38,12 +39,10 @@ def _load_methods(checkpoint: Path, ae_checkpoint: Path | None, grid):
 
     if not checkpoint.is_file():
         raise DataError(f"checkpoint not found: {checkpoint} (train the experiment first)")
-    gan = load_generator(checkpoint, expect_grid=grid)
-    methods = [method_from_checkpoint("gan", gan)]
+    loaded = {"gan": load_generator(checkpoint, expect_grid=grid)}
     if ae_checkpoint is not None and ae_checkpoint.is_file():
-        methods.append(method_from_checkpoint("autoencoder",
-                                              load_generator(ae_checkpoint, expect_grid=grid)))
-    return gan, methods
+        loaded["autoencoder"] = load_generator(ae_checkpoint, expect_grid=grid)
+    return loaded, [method_from_checkpoint(name, g) for name, g in loaded.items()]
 
 
 def _progress_line(experiment: str, split: str) -> Callable[[int, int], None]:
@@ -92,7 +91,8 @@ def evaluate_experiment(cfg) -> dict:
 
     dataset = open_dataset(data_path)
     # The loader refuses, in one line, a checkpoint trained on another grid than the dataset's.
-    gan, methods = _load_methods(checkpoint, ae_checkpoint, dataset.grid)
+    loaded, methods = _load_methods(checkpoint, ae_checkpoint, dataset.grid)
+    gan = loaded["gan"]
     result = evaluate_dataset(dataset, methods, split=split, batch_size=spec.batch_size,
                               n_profiles=spec.profile_cases, n_renders=spec.render_cases,
                               progress=_progress_line(experiment, split))
@@ -117,6 +117,8 @@ def evaluate_experiment(cfg) -> dict:
         "deflection_error_cm": scale(summaries["gan"].get("deflection_error_m_mean"), 100),
         "methods": summaries, "gan_vs_baselines": margins_over_baselines(summaries),
         "scenario_tables": scenarios.scenario_tables(scenario, all_rows, clearance_m),
+        "intervals": coverage_tables({name: g.calibration for name, g in loaded.items()},
+                                     result.rows, clearance_m),
         "environment": environment_info(),
     }
     run_id = training_run_id(gan, model_dir)

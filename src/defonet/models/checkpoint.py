@@ -21,6 +21,7 @@ from defonet.data.conditions import ConditionEncoder
 from defonet.data.dataset import ConditionField
 from defonet.errors import ConfigError, UserError, one_line
 from defonet.geometry.grid import GridSpec
+from defonet.models.calibration import Calibration
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
 
 FORMAT = "defonet-generator"
@@ -66,8 +67,10 @@ def save_generator(
     output_kind: str,
     condition_fields: Sequence[ConditionField],
     extra: dict | None = None,
+    calibration: Calibration | None = None,
 ) -> Path:
-    """Write `path` atomically (temp name, then rename)."""
+    """Write `path` atomically (temp name, then rename). `calibration` (optional) is the
+    conformal margin of the max-deflection readout (`models.calibration`)."""
     if output_kind not in OUTPUT_KINDS:
         raise ValueError(f"output_kind must be one of {OUTPUT_KINDS}, got {output_kind!r}")
     path = Path(path)
@@ -82,6 +85,7 @@ def save_generator(
         "condition_dim": encoder.dim,
         "n_parameters": count_parameters(generator),
         "extra": _to_plain(extra or {}),
+        "calibration": None if calibration is None else calibration.to_dict(),
     }
     state = {k: v.detach().cpu().clone() for k, v in generator.state_dict().items()}
     _atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True), "state_dict": state}, path)
@@ -98,6 +102,8 @@ class LoadedGenerator:
     model_cfg: dict
     extra: dict = field(default_factory=dict)
     path: Path | None = None
+    #: the conformal margin of the max-deflection readout; None = never calibrated
+    calibration: Calibration | None = None
 
     @property
     def model_name(self) -> str:
@@ -243,7 +249,27 @@ def _build(path: Path, payload: dict, expect_model: str | None,
         model_cfg=model_cfg,
         extra=dict(meta.get("extra", {})),
         path=path,
+        calibration=_calibration(path, meta.get("calibration")),
     )
+
+
+def _calibration(path: Path, data) -> Calibration | None:
+    if data is None:  # checkpoints from before calibration, or trained without one
+        return None
+    try:
+        return Calibration.from_dict(data)
+    except UserError as exc:
+        raise UserError(f"checkpoint {path}: {exc}") from None
+
+
+def save_calibrated(source: str | Path, out: str | Path, calibration: Calibration) -> Path:
+    """Copy checkpoint `source` to `out` with `calibration` in its header (weights and every
+    other field unchanged); `out` may be `source` itself (rewritten atomically)."""
+    payload = _read(Path(source))
+    meta = {**payload["meta"], "calibration": calibration.to_dict()}
+    _atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True),
+                        "state_dict": payload["state_dict"]}, Path(out))
+    return Path(out)
 
 
 def _same_grid(a: GridSpec, b: GridSpec) -> bool:

@@ -1,5 +1,6 @@
 """How the IcGAN trains, as typed specs: loss weights (conf/loss), optimiser schedule
-(conf/optim) and the Lightning trainer (conf/trainer).
+(conf/optim), the Lightning trainer (conf/trainer) and the calibrated margin measured after
+training (the `calibration` block of conf/train.yaml).
 
 Built once from the composed config and validated once, like `GeneratorSpec`; the YAML is the
 only home of their values (`defonet.config.spec_from_mapping` requires every key).
@@ -10,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from defonet.config import FromConfig, require
+from defonet.data.dataset import SPLITS, TEST_SPLIT
+from defonet.models.calibration import SCORES
 from defonet.models.losses import INTERPOLATION
 
 
@@ -137,3 +140,33 @@ class TrainerSpec(FromConfig):
             if getattr(self, key) is not None:
                 kwargs[key] = getattr(self, key)
         return kwargs
+
+
+@dataclass(frozen=True)
+class CalibrationSpec(FromConfig):
+    """The split-conformal margin stored in generator.pt after training (models.calibration)."""
+
+    CONFIG_KEY = "calibration"
+
+    #: miscoverage: the interval holds the FEM value with probability >= 1 - alpha; null = none
+    alpha: float | None
+    #: the held-out split it is measured on (the validation split; never train or test)
+    split: str
+    #: conformity score: absolute |error| or relative |error| / (predicted sag + floor)
+    score: str
+    #: the relative score's floor, in voxels of the dataset's grid
+    scale_floor_voxels: float
+    #: a condition field with a margin per value (e.g. material); null = one pooled margin
+    group_by: str | None
+
+    def __post_init__(self) -> None:
+        if self.alpha is not None:
+            require(0.0 < self.alpha < 1.0, f"calibration.alpha={self.alpha} must lie in (0, 1)")
+        require(self.score in SCORES,
+                f"calibration.score={self.score!r} is not one of {list(SCORES)}")
+        require(self.scale_floor_voxels > 0,
+                f"calibration.scale_floor_voxels={self.scale_floor_voxels} must be > 0")
+        require(self.split in SPLITS and self.split != TEST_SPLIT,
+                f"calibration.split={self.split!r} must be a held-out split other than "
+                f"{TEST_SPLIT!r} (the evaluation reports coverage there): one of "
+                f"{[s for s in SPLITS if s != TEST_SPLIT]}")

@@ -18,11 +18,18 @@ import numpy as np
 
 from defonet import outputs
 from defonet.errors import UserError
-from defonet.planning.safety import TURTLEBOT2_CLEARANCE_M, Verdict, assess
+from defonet.planning.safety import (
+    TURTLEBOT2_CLEARANCE_M,
+    Estimate,
+    Verdict,
+    assess_estimate,
+    blocks,
+)
 from defonet.planning.terrain import Region, TerrainMap
 
-#: (region, payload_kg) -> predicted worst sink/deflection under the robot, metres (down > 0)
-DeformationFn = Callable[[Region, float], float]
+#: (region, payload_kg) -> predicted worst sink/deflection under the robot, metres (down > 0),
+#: bare or as an `Estimate` with a calibrated margin (a trained model's)
+DeformationFn = Callable[[Region, float], float | Estimate]
 
 
 class NoRouteError(UserError):
@@ -39,11 +46,13 @@ class RoutePlan:
     travel_time_s: float
     regions_crossed: list[str]
     verdicts: dict[str, Verdict] = field(default_factory=dict)
+    uncertain_is_obstacle: bool = True
 
     @property
     def obstacles(self) -> list[str]:
         """Deformable regions turned into obstacles by their verdict."""
-        return [name for name, verdict in self.verdicts.items() if not verdict.safe]
+        return [name for name, verdict in self.verdicts.items()
+                if blocks(verdict, self.uncertain_is_obstacle)]
 
     def to_dict(self) -> dict:
         return {
@@ -53,6 +62,7 @@ class RoutePlan:
             "travel_time_s": self.travel_time_s,
             "regions_crossed": self.regions_crossed,
             "obstacles": self.obstacles,
+            "uncertain_is_obstacle": self.uncertain_is_obstacle,
             "verdicts": {name: v.to_dict() for name, v in self.verdicts.items()},
             "points_m": self.points_m.round(4).tolist(),
         }
@@ -62,7 +72,7 @@ def assess_regions(terrain: TerrainMap, deformation: DeformationFn, payload_kg: 
                    clearance_m: float = TURTLEBOT2_CLEARANCE_M) -> dict[str, Verdict]:
     """A verdict for every deformable region under the robot with `payload_kg`."""
     return {
-        region.name: assess(deformation(region, float(payload_kg)), clearance_m)
+        region.name: assess_estimate(deformation(region, float(payload_kg)), clearance_m)
         for region in terrain.regions if region.deformable
     }
 
@@ -114,12 +124,16 @@ def grid_graph(terrain: TerrainMap, passable: np.ndarray):
 
 
 def plan_route(terrain: TerrainMap, deformation: DeformationFn, payload_kg: float,
-               clearance_m: float = TURTLEBOT2_CLEARANCE_M) -> RoutePlan:
-    """Fastest route from the map's start to its goal, unsafe deformable regions blocked."""
+               clearance_m: float = TURTLEBOT2_CLEARANCE_M,
+               uncertain_is_obstacle: bool = True) -> RoutePlan:
+    """Fastest route from the map's start to its goal, unsafe deformable regions blocked
+    (and uncertain ones, unless `uncertain_is_obstacle` is false: then their point estimate
+    decides)."""
     import networkx as nx
 
     verdicts = assess_regions(terrain, deformation, payload_kg, clearance_m)
-    blocked = {name for name, verdict in verdicts.items() if not verdict.safe}
+    blocked = {name for name, verdict in verdicts.items()
+               if blocks(verdict, uncertain_is_obstacle)}
     passable = passable_cells(terrain, blocked)
     start, goal = terrain.cell_of(terrain.start_m), terrain.cell_of(terrain.goal_m)
     for what, cell in (("start", start), ("goal", goal)):
@@ -146,7 +160,7 @@ def plan_route(terrain: TerrainMap, deformation: DeformationFn, payload_kg: floa
         points_m=np.array([terrain.centre_m(c) for c in cells]),
         length_m=float(sum(graph.edges[e]["length_m"] for e in edges)),
         travel_time_s=float(sum(graph.edges[e]["time_s"] for e in edges)),
-        regions_crossed=crossed, verdicts=verdicts,
+        regions_crossed=crossed, verdicts=verdicts, uncertain_is_obstacle=uncertain_is_obstacle,
     )
 
 
@@ -163,7 +177,7 @@ def waypoints_m(plan: RoutePlan) -> np.ndarray:
 def format_route(plan: RoutePlan) -> str:
     lines = [f"payload {plan.payload_kg:g} kg, clearance {plan.clearance_m * 1000:.1f} mm"]
     for name, verdict in plan.verdicts.items():
-        lines.append(f"  {name:<16} {verdict.label:<7} {verdict.reason}")
+        lines.append(f"  {name:<16} {verdict.label:<9} {verdict.reason}")
     crossed = ", ".join(plan.regions_crossed) or "hard floor only"
     lines.append(f"route: {len(plan.cells)} cells over {crossed}")
     corners = waypoints_m(plan)
@@ -193,7 +207,8 @@ def plot_route(terrain: TerrainMap, plan: RoutePlan | None, path: str | Path) ->
                                hatch="xx" if region.name in blocked else None, ec="k", lw=0.5,
                                zorder=1))
         ax.text(region.lower_m[0] + region.size_m[0] / 2, region.lower_m[1] + region.size_m[1] / 2,
-                region.name + (" (unsafe)" if region.name in blocked else ""), ha="center",
+                region.name + (f" ({plan.verdicts[region.name].status})"
+                               if region.name in blocked else ""), ha="center",
                 va="center", fontsize=8, zorder=3)
     if plan is not None:
         ax.plot(plan.points_m[:, 0], plan.points_m[:, 1], "-", color="tab:blue", lw=2, zorder=2)
