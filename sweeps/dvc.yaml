@@ -1,5 +1,7 @@
-# The critic-condition-layer ablation (every valid layer × 3 seeds on the bridge dataset).
-# Fifteen trainings do not fit the default CPU budget, so it lives outside the default target:
+# The ablations: the critic's condition layer (every valid layer × 3 seeds) and the loss weight
+# beta (4 values × 3 seeds), both on the bridge dataset.
+# Fifteen and twelve trainings do not fit the default CPU budget, so they live outside the
+# default target:
 #   dvc repro sweeps/dvc.yaml
 stages:
   ablation_condition_layer:
@@ -23,4 +25,30 @@ stages:
       - reports/ablation_condition_layer.png
     metrics:
       - reports/ablation_condition_layer.json:
+          cache: false
+
+  # How much the critic is worth: beta in {0.9, 0.95, 0.99, 1.0} × 3 seeds on the bridge, 3
+  # epochs each (equal epochs, not equal time: the critic-free beta = 1 runs ~3x faster).
+  ablation_beta:
+    wdir: ..
+    cmd: python src/sweep.py sweep=beta_ablation
+    deps:
+      - src/sweep.py
+      - src/defonet/sweeps
+      - src/defonet/evaluation/significance.py
+      - src/defonet/training.py
+      - src/defonet/models
+      - src/defonet/data
+      - conf/sweep.yaml
+      - conf/sweep
+      - conf/train.yaml
+      - conf/model
+      - conf/loss
+      - data/datasets/bridge
+    outs:
+      - reports/ablation_beta.md:
+          cache: false
+      - reports/ablation_beta.png
+    metrics:
+      - reports/ablation_beta.json:
           cache: false

@@ -63,7 +63,7 @@ def test_help_lists_the_config_groups_with_their_defaults(script):
     assert f"usage: python src/{script}.py" in result.stdout
     assert "== Configuration groups" in result.stdout and "--cfg job|hydra|all" in result.stdout
     expected = {"train": "model: compact, paper, slim*", "evaluate": "+experiment: bridge",
-                "simulate": "dataset: bridge*", "sweep": "sweep: base, condition_layer_ablation",
+                "simulate": "dataset: bridge*", "sweep": "sweep: base, beta_ablation, condition_layer_ablation",
                 "import_dataset": "source: comsol, tfrecord*"}[script]
     assert expected in result.stdout
 

@@ -1,6 +1,7 @@
-"""The condition-layer ablation end to end with the real `defonet.training.train` (tiny 16³
-synthetic planks, one epoch per trial): every critic layer trains, each trial's `generator.pt`
-is evaluated on the test split, and the aggregate lands in the report and on MLflow."""
+"""The condition-layer and beta ablations end to end with the real `defonet.training.train`
+(tiny 16³ synthetic planks, one epoch per trial): every critic layer (every beta) trains, each
+trial's `generator.pt` is evaluated on the test split, and the aggregate lands in the report
+and on MLflow — for beta with the bootstrap comparison over seeds × test samples."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 
 import numpy as np
 import optuna
+import pytest
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
@@ -41,21 +43,25 @@ def planks_dataset(path):
     return write_dataset(path, samples, GridSpec(R, (0.0, 0.0, 0.0), PITCH_M), FIELDS)
 
 
-def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
-    data = planks_dataset(tmp_path / "planks")
-    tracking_uri = fresh_tracking_uri(tmp_path)
-    train_overrides = [
+def tiny_train_overrides(tmp_path, data, tracking_uri) -> str:
+    listed = [
         f"data.path={data}", f"logger.tracking_uri={tracking_uri}",
         f"logger.artifact_location={tmp_path / 'mlartifacts'}", "model.resolution=16",
         "model.generator.channels=[8,16]", "model.generator.latent_dim=32",
         "model.critic.channels=[8,16]", "trainer.max_epochs=1", "trainer.threads=1",
         "data.batch_size=4", "image_every_n_epochs=0",
     ]
-    listed = ",".join(f"'{o}'" for o in train_overrides)
+    return "[" + ",".join(f"'{o}'" for o in listed) + "]"
+
+
+def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
+    data = planks_dataset(tmp_path / "planks")
+    tracking_uri = fresh_tracking_uri(tmp_path)
     spec, _ = sweep_from_overrides([
         "sweep=condition_layer_ablation", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
         f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
-        f"sweep.train_overrides=[{listed}]", "sweep.params.seed.choices=[0]",
+        f"sweep.train_overrides={tiny_train_overrides(tmp_path, data, tracking_uri)}",
+        "sweep.params.seed.choices=[0]",
     ])
     result = run_sweep(spec)
 
@@ -87,3 +93,39 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
         layer = run.data.params["optuna.condition_layer"]
         logged = {k: v for k, v in run.data.params.items() if k.endswith("condition_layer")}
         assert layer in logged.values() and len(logged) >= 2
+
+
+def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp_path):
+    data = planks_dataset(tmp_path / "planks")
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    spec, _ = sweep_from_overrides([
+        "sweep=beta_ablation", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
+        f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
+        f"sweep.train_overrides={tiny_train_overrides(tmp_path, data, tracking_uri)}",
+        "sweep.params.beta.choices=[0.95,1.0]", "sweep.params.seed.choices=[0,1]",
+    ])
+    result = run_sweep(spec)
+    study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
+    assert sorted((t.params["beta"], t.params["seed"]) for t in study.trials) == [
+        (0.95, 0), (0.95, 1), (1.0, 0), (1.0, 1)]
+    for trial in study.trials:
+        errors = trial.user_attrs["test/deflection_errors_vox"]
+        assert len(errors) == SPLITS["test"]
+        finite = [e for e in errors if e is not None]
+        assert np.mean(finite) == trial.user_attrs["test/deflection_error_vox"]
+
+    report = json.loads((tmp_path / "reports" / "ablation_beta.json").read_text())
+    assert report["group_by"] == "beta" and set(report["groups"]) == {"0.95", "1.0"}
+    (comparison,) = report["comparisons"]
+    assert comparison["a"] == report["winner"] and comparison["b"] != report["winner"]
+    assert (comparison["seeds_a"], comparison["seeds_b"], comparison["samples"]) == (2, 2, 4)
+    assert comparison["low"] <= comparison["difference"] <= comparison["high"]
+    expected = (np.mean([t.user_attrs["test/deflection_error_vox"] for t in study.trials
+                         if str(t.params["beta"]) == comparison["a"]])
+                - np.mean([t.user_attrs["test/deflection_error_vox"] for t in study.trials
+                           if str(t.params["beta"]) == comparison["b"]]))
+    assert comparison["difference"] == pytest.approx(expected)
+    markdown = (tmp_path / "reports" / "ablation_beta.md").read_text()
+    assert "95% bootstrap interval" in markdown and "seeds × 4 test samples" in markdown
+    parent = MlflowClient(tracking_uri).get_run(result.parent_run_id)
+    assert parent.data.tags["ablation.winner.beta"] == report["winner"]

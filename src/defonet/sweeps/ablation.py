@@ -1,8 +1,11 @@
 """The ablation aggregate: metrics of complete trials grouped by one parameter, over seeds.
 
-For the critic's condition layer: mean ± std (sample std, n − 1) of the validation and test
-metrics per layer, the winner chosen on the *validation* mean (the test split only reports),
-written as `<dir>/<name>.json`, `.md` and `.png`, and logged on the study's parent run.
+For the critic's condition layer or the loss weight beta: mean ± std (sample std, n − 1) of
+the validation and test metrics per group, the winner chosen on the *validation* mean (the
+test split only reports), and, where the trials kept their per-sample test errors, the
+winner against every other group with a bootstrap interval over seeds × test samples
+(evaluation.significance); written as `<dir>/<name>.json`, `.md` and `.png`, and logged on
+the study's parent run.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from defonet import outputs
+from defonet.evaluation.significance import bootstrap_difference, comparison_line
 from defonet.sweeps.spec import SweepSpec
+from defonet.sweeps.testeval import PER_SAMPLE_KEY
 from defonet.tracking import studies as tracking
 
 
@@ -42,6 +47,35 @@ def aggregate_by(trials: Sequence, group_by: str, metrics: Sequence[str],
                 stats[metric] = {"mean": float(arr.mean()), "std": std, "n": int(arr.size),
                                  "values": values}
         out[key] = {"trials": group["trials"], "seeds": group["seeds"], "metrics": stats}
+    return out
+
+
+def per_sample_errors(trials: Sequence, group_by: str) -> dict[str, np.ndarray]:
+    """{group: (seeds, samples) per-sample test errors} of trials that kept them."""
+    rows: dict[str, list] = {}
+    for trial in sorted(trials, key=lambda t: t.number):
+        errors = trial.user_attrs.get(PER_SAMPLE_KEY)
+        if errors:
+            rows.setdefault(str(trial.params[group_by]), []).append(
+                [math.nan if e is None else float(e) for e in errors])
+    return {k: np.asarray(v, dtype=float) for k, v in rows.items()
+            if len({len(r) for r in v}) == 1}
+
+
+def comparisons_with_winner(errors: dict[str, np.ndarray], winner: str | None,
+                            group_by: str) -> list[dict]:
+    """The winner against each other group: difference of mean test error (voxels) and its
+    bootstrap interval over seeds × samples."""
+    if winner is None or winner not in errors:
+        return []
+    out = []
+    for key in sorted(errors, key=_sort_key):
+        if key == winner or errors[key].shape[1] != errors[winner].shape[1]:
+            continue
+        result = bootstrap_difference(errors[winner], errors[key])
+        out.append({"a": winner, "b": key, **result,
+                    "line": comparison_line(f"{group_by}={winner}", f"{group_by}={key}",
+                                            result)})
     return out
 
 
@@ -98,6 +132,11 @@ def ablation_markdown(report: dict) -> str:
             verdict = ("within the seeds' spread: not a significant win" if report["within_spread"]
                        else "larger than the seeds' spread")
             lines.append(f"Margin to the runner-up ({report['runner_up']}): {margin:.3g}, {verdict}.")
+        comparisons = report.get("comparisons") or []
+        if comparisons:
+            lines += ["", "On the test split (per-sample max-deflection errors; the winner "
+                      "against each other group):", ""]
+            lines += [f"- {c['line']}." for c in comparisons]
     else:
         lines.append("No complete trial yet: no winner.")
     return "\n".join(lines) + "\n"
@@ -146,6 +185,9 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
         "winner": pick_winner(groups, spec.metric, spec.direction),
     }
     report.update(runner_up_margin(groups, report["winner"], spec.metric, spec.direction))
+    report["comparisons"] = comparisons_with_winner(
+        per_sample_errors(complete_trials, spec.report.group_by), report["winner"],
+        spec.report.group_by)
     folder = Path(spec.report.dir)
     folder.mkdir(parents=True, exist_ok=True)
     json_path = folder / f"{spec.report.name}.json"

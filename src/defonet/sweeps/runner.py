@@ -501,6 +501,9 @@ class _TrialContext:
             if self.evaluate_fn is not None:
                 test = self.evaluate_fn(cfg, result)
                 for key, metric in test.items():
+                    if isinstance(metric, list):  # per-sample values: kept on the trial only
+                        trial.set_user_attr(key, metric)
+                        continue
                     trial.set_user_attr(key, float(metric))
                     if tagger.run_id:
                         self.client.log_metric(tagger.run_id, key, float(metric))

@@ -31,8 +31,14 @@ def iou(predicted: np.ndarray, target: np.ndarray) -> float:
     return float(np.logical_and(predicted, target).sum() / union) if union else 1.0
 
 
-def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict[str, float]:
-    """{"test/deflection_error_vox", "test/iou", "test/n"} on the dataset's test split."""
+#: The per-sample errors (in test-split order, NaN where unreadable) that let an ablation
+#: compare groups over seeds × samples (evaluation.significance).
+PER_SAMPLE_KEY = "test/deflection_errors_vox"
+
+
+def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
+    """{"test/deflection_error_vox", "test/iou", "test/n"} on the dataset's test split, and
+    the per-sample errors under `PER_SAMPLE_KEY` (a list)."""
     import torch
 
     from defonet.data.dataset import open_dataset
@@ -65,4 +71,5 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict[st
         "test/deflection_error_vox": float(np.mean(finite)) if finite else float("nan"),
         "test/iou": float(np.mean(ious)),
         "test/n": float(len(indices)),
+        PER_SAMPLE_KEY: [float(e) if np.isfinite(e) else None for e in errors],
     }

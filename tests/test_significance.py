@@ -1,0 +1,57 @@
+"""Seed aggregation and the significance of "A beats B", on hand-made errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from defonet.evaluation.significance import bootstrap_difference, comparison_line, mean_std
+
+
+def test_mean_std_is_the_sample_std_over_finite_values():
+    assert mean_std([1.0, 2.0, 4.0]) == {"mean": pytest.approx(7 / 3),
+                                         "std": pytest.approx(np.std([1, 2, 4], ddof=1)),
+                                         "n": 3}
+    assert mean_std([0.5]) == {"mean": 0.5, "std": 0.0, "n": 1}
+    assert mean_std([1.0, math.nan, None, 3.0])["n"] == 2
+    assert math.isnan(mean_std([])["mean"])
+
+
+def test_a_clear_gap_is_significant_and_named():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.6, 40)  # per-sample difficulty, shared by both methods
+    a = base + rng.normal(0, 0.02, (3, 40))
+    b = base + 0.3 + rng.normal(0, 0.02, (3, 40))
+    result = bootstrap_difference(a, b)
+    assert result["difference"] == pytest.approx(-0.3, abs=0.02)
+    assert result["low"] < result["difference"] < result["high"] < 0 and result["significant"]
+    line = comparison_line("beta=1.0", "beta=0.95", result)
+    assert "significant: beta=1.0 has the lower error" in line and "3 and 3 seeds × 40" in line
+
+
+def test_a_gap_smaller_than_the_seed_spread_is_not_significant():
+    """Seeds that scatter by ±0.2 voxel hide a 0.05 voxel gap in the means."""
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0.2, 0.6, 40)
+    a = base + np.c_[[-0.2, 0.0, 0.2]] + rng.normal(0, 0.02, (3, 40))
+    b = base + 0.05 + np.c_[[0.2, -0.2, 0.0]] + rng.normal(0, 0.02, (3, 40))
+    result = bootstrap_difference(a, b)
+    assert result["difference"] == pytest.approx(-0.05, abs=0.01)
+    assert result["low"] < 0 < result["high"] and not result["significant"]
+    assert "not significant" in comparison_line("a", "b", result)
+
+
+def test_pairing_over_samples_removes_the_samples_spread():
+    """The same hard and easy samples for both methods: a constant 0.05 gap is significant
+    although the samples' errors range over 1 voxel."""
+    base = np.linspace(0.0, 1.0, 40)
+    result = bootstrap_difference(np.tile(base, (3, 1)), np.tile(base + 0.05, (3, 1)))
+    assert result["difference"] == pytest.approx(-0.05)
+    assert result["high"] == pytest.approx(-0.05) and result["significant"]
+
+
+def test_errors_on_other_samples_are_refused():
+    with pytest.raises(ValueError, match="same samples"):
+        bootstrap_difference(np.zeros((3, 40)), np.zeros((3, 39)))
