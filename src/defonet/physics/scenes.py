@@ -56,10 +56,18 @@ def box_mesh(lower, upper) -> trimesh.Trimesh:
     return trimesh.creation.box(extents=upper - lower, transform=transform)
 
 
+@dataclass(frozen=True)
 class _LoadedBox:
     """What both scenes share: a box body in the world frame (x from 0 along the span, y centred,
     top face at z = 0) and a rectangular load patch centred at (load_position_m,
-    load_offset_y_m). Subclasses are dataclasses with those fields."""
+    load_offset_y_m). Subclasses add the patch and their own fields."""
+
+    length_m: float
+    width_m: float
+    thickness_m: float
+    material: Material | str
+    force_n: float
+    load_position_m: float
 
     def _check_load(self, scene: str) -> None:
         if self.force_n < 0:
@@ -90,12 +98,6 @@ class _LoadedBox:
 
 @dataclass(frozen=True)
 class BridgeScene(_LoadedBox):
-    length_m: float
-    width_m: float
-    thickness_m: float
-    material: Material | str
-    force_n: float
-    load_position_m: float
     load_patch_m: tuple[float, float] = ROBOT_AXLE_PATCH_M
     load_offset_y_m: float = 0.0
     #: mesh: elements along the span (None → max(20, ⌈L / 5 cm⌉)), across, through thickness
@@ -132,12 +134,6 @@ class BridgeScene(_LoadedBox):
 
 @dataclass(frozen=True)
 class FoamScene(_LoadedBox):
-    length_m: float
-    width_m: float
-    thickness_m: float
-    material: Material | str
-    force_n: float
-    load_position_m: float
     wheel: str = "side"
     load_patch_m: tuple[float, float] | None = None  # None → the wheel's contact patch
     load_offset_y_m: float = 0.0
