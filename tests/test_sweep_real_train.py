@@ -43,26 +43,30 @@ def planks_dataset(path):
     return write_dataset(path, samples, GridSpec(R, (0.0, 0.0, 0.0), PITCH_M), FIELDS)
 
 
-def tiny_train_overrides(tmp_path, data, tracking_uri) -> str:
-    listed = [
+def tiny_ablation(tmp_path, option: str, *params: str):
+    """(spec, tracking URI) of a shipped ablation on the tiny planks, one epoch per trial,
+    every store under `tmp_path`; `params` narrow its grid."""
+    data = planks_dataset(tmp_path / "planks")
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    train = [
         f"data.path={data}", f"logger.tracking_uri={tracking_uri}",
         f"logger.artifact_location={tmp_path / 'mlartifacts'}", "model.resolution=16",
         "model.generator.channels=[8,16]", "model.generator.latent_dim=32",
         "model.critic.channels=[8,16]", "trainer.max_epochs=1", "trainer.threads=1",
         "data.batch_size=4", "image_every_n_epochs=0",
     ]
-    return "[" + ",".join(f"'{o}'" for o in listed) + "]"
+    listed = "[" + ",".join(f"'{o}'" for o in train) + "]"
+    spec, _ = sweep_from_overrides([
+        f"sweep={option}", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
+        f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
+        f"sweep.train_overrides={listed}", *params,
+    ])
+    return spec, tracking_uri
 
 
 def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
-    data = planks_dataset(tmp_path / "planks")
-    tracking_uri = fresh_tracking_uri(tmp_path)
-    spec, _ = sweep_from_overrides([
-        "sweep=condition_layer_ablation", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
-        f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
-        f"sweep.train_overrides={tiny_train_overrides(tmp_path, data, tracking_uri)}",
-        "sweep.params.seed.choices=[0]",
-    ])
+    spec, tracking_uri = tiny_ablation(tmp_path, "condition_layer_ablation",
+                                       "sweep.params.seed.choices=[0]")
     result = run_sweep(spec)
 
     study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
@@ -96,14 +100,9 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
 
 
 def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp_path):
-    data = planks_dataset(tmp_path / "planks")
-    tracking_uri = fresh_tracking_uri(tmp_path)
-    spec, _ = sweep_from_overrides([
-        "sweep=beta_ablation", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
-        f"sweep.output_dir={tmp_path / 'sweeps'}", f"sweep.report.dir={tmp_path / 'reports'}",
-        f"sweep.train_overrides={tiny_train_overrides(tmp_path, data, tracking_uri)}",
-        "sweep.params.beta.choices=[0.95,1.0]", "sweep.params.seed.choices=[0,1]",
-    ])
+    spec, tracking_uri = tiny_ablation(tmp_path, "beta_ablation",
+                                       "sweep.params.beta.choices=[0.95,1.0]",
+                                       "sweep.params.seed.choices=[0,1]")
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
     assert sorted((t.params["beta"], t.params["seed"]) for t in study.trials) == [
