@@ -52,3 +52,31 @@ stages:
     metrics:
       - reports/ablation_beta.json:
           cache: false
+
+  # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment.
+  seeds:
+    foreach: [bridge, generalisation]
+    do:
+      wdir: ..
+      cmd: python src/sweep.py sweep=seeds sweep.experiment=${item}
+      deps:
+        - src/sweep.py
+        - src/defonet/sweeps
+        - src/defonet/evaluation/significance.py
+        - src/defonet/training.py
+        - src/defonet/models
+        - src/defonet/data
+        - conf/sweep.yaml
+        - conf/sweep
+        - conf/train.yaml
+        - conf/model
+        - conf/loss
+        - conf/experiment/${item}.yaml
+        - data/datasets/${item}
+      outs:
+        - reports/seeds_${item}.md:
+            cache: false
+        - reports/seeds_${item}.png
+      metrics:
+        - reports/seeds_${item}.json:
+            cache: false

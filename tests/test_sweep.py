@@ -169,6 +169,30 @@ def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores)
                         report["groups"]["1"]["metrics"]["val/deflection_error_vox"]["mean"])
 
 
+@pytest.mark.parametrize("option, group_by, values", [
+    ("condition_layer_ablation", "condition_layer", None),
+    ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0)),
+    ("seeds", "beta", (0.95, 1.0)),
+])
+def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_by, values):
+    """The shipped ablations validate, sweep their parameter × seeds 0..2 on a grid without
+    pruning, and (beta) fix the epochs rather than the time, so the critic-free beta = 1 gets
+    no more training than the IcGAN."""
+    spec, _ = sweep_from_overrides([f"sweep={option}"])
+    params = {p.name: p for p in spec.params}
+    assert set(params) == {group_by, "seed"} and params["seed"].choices == (0, 1, 2)
+    assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
+    assert spec.report.group_by == group_by
+    if values is not None:
+        assert params["beta"].choices == values and params["beta"].override == "loss.beta"
+        assert "trainer.max_epochs=3" in spec.train_overrides
+        assert "trainer.max_time=null" in spec.train_overrides
+    other, _ = sweep_from_overrides([f"sweep={option}", "sweep.experiment=generalisation"])
+    assert other.study_name == f"{other.name}-generalisation"
+    if option == "seeds":
+        assert other.report.name == "seeds_generalisation"
+
+
 @pytest.mark.parametrize("override, culprit", [
     ("sweep.sampler=annealing", "sweep.sampler"),
     ("sweep.params.alpha.low=2.0", "sweep.params.alpha"),

@@ -2,8 +2,8 @@
 
 For the critic's condition layer or the loss weight beta: mean ± std (sample std, n − 1) of
 the validation and test metrics per group, the winner chosen on the *validation* mean (the
-test split only reports), and, where the trials kept their per-sample test errors, the
-winner against every other group with a bootstrap interval over seeds × test samples
+test split only reports), and, where the trials kept their per-sample test errors, every
+pair of groups (the winner's first) with a bootstrap interval over seeds × test samples
 (evaluation.significance); written as `<dir>/<name>.json`, `.md` and `.png`, and logged on
 the study's parent run.
 """
@@ -62,20 +62,21 @@ def per_sample_errors(trials: Sequence, group_by: str) -> dict[str, np.ndarray]:
             if len({len(r) for r in v}) == 1}
 
 
-def comparisons_with_winner(errors: dict[str, np.ndarray], winner: str | None,
-                            group_by: str) -> list[dict]:
-    """The winner against each other group: difference of mean test error (voxels) and its
-    bootstrap interval over seeds × samples."""
-    if winner is None or winner not in errors:
-        return []
+def pairwise_comparisons(errors: dict[str, np.ndarray], winner: str | None,
+                         group_by: str) -> list[dict]:
+    """Every pair of groups: difference of mean test error (voxels) and its bootstrap interval
+    over seeds × samples; the winner's pairs first (the winner as A), then the others in
+    order."""
+    keys = sorted(errors, key=_sort_key)
+    pairs = [(winner, k) for k in keys if winner in errors and k != winner]
+    pairs += [(a, b) for i, a in enumerate(keys) for b in keys[i + 1:] if winner not in (a, b)]
     out = []
-    for key in sorted(errors, key=_sort_key):
-        if key == winner or errors[key].shape[1] != errors[winner].shape[1]:
+    for a, b in pairs:
+        if errors[a].shape[1] != errors[b].shape[1]:
             continue
-        result = bootstrap_difference(errors[winner], errors[key])
-        out.append({"a": winner, "b": key, **result,
-                    "line": comparison_line(f"{group_by}={winner}", f"{group_by}={key}",
-                                            result)})
+        result = bootstrap_difference(errors[a], errors[b])
+        out.append({"a": a, "b": b, **result,
+                    "line": comparison_line(f"{group_by}={a}", f"{group_by}={b}", result)})
     return out
 
 
@@ -134,8 +135,8 @@ def ablation_markdown(report: dict) -> str:
             lines.append(f"Margin to the runner-up ({report['runner_up']}): {margin:.3g}, {verdict}.")
         comparisons = report.get("comparisons") or []
         if comparisons:
-            lines += ["", "On the test split (per-sample max-deflection errors; the winner "
-                      "against each other group):", ""]
+            lines += ["", "On the test split (per-sample max-deflection errors, every pair of "
+                      "groups, the winner's first):", ""]
             lines += [f"- {c['line']}." for c in comparisons]
     else:
         lines.append("No complete trial yet: no winner.")
@@ -185,7 +186,7 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
         "winner": pick_winner(groups, spec.metric, spec.direction),
     }
     report.update(runner_up_margin(groups, report["winner"], spec.metric, spec.direction))
-    report["comparisons"] = comparisons_with_winner(
+    report["comparisons"] = pairwise_comparisons(
         per_sample_errors(complete_trials, spec.report.group_by), report["winner"],
         spec.report.group_by)
     folder = Path(spec.report.dir)
