@@ -298,7 +298,8 @@ def summary_markdown(experiments: dict[str, dict], environment: dict | None = No
                   f"`{data.get('readout_kind')}`. {data.get('binary_rule')}.", "",
                   *methods_markdown(data), "", "GAN vs baselines:", "",
                   *margins_markdown(data), "", *scenario_markdown(data), "",
-                  *intervals_markdown(data), ""]
+                  *(["Calibrated intervals (split conformal):", "", *intervals_markdown(data),
+                     ""] if data.get("intervals") else [])]
     return "\n".join(lines)
 
 
