@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 import shutil
@@ -64,6 +65,11 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return path
+
+
+def finite_or_none(value: float) -> float | None:
+    """A float for strict JSON: NaN and ±inf become null (what each reader documents)."""
+    return float(value) if math.isfinite(value) else None
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

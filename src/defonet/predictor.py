@@ -43,6 +43,7 @@ import numpy as np
 from defonet import hardware, outputs
 from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
+from defonet.outputs import finite_or_none
 from defonet.planning.safety import (
     TURTLEBOT2_CLEARANCE_M,
     Estimate,
@@ -79,10 +80,10 @@ class PredictionResult:
     def to_dict(self) -> dict:
         """JSON-able summary (no grids)."""
         return {
-            "max_deflection_m": _finite_or_none(self.max_deflection_m),
-            "max_deflection_voxels": _finite_or_none(self.max_deflection_voxels),
-            "x_m": _finite_or_none(self.x_m),
-            "y_m": _finite_or_none(self.y_m),
+            "max_deflection_m": finite_or_none(self.max_deflection_m),
+            "max_deflection_voxels": finite_or_none(self.max_deflection_voxels),
+            "x_m": finite_or_none(self.x_m),
+            "y_m": finite_or_none(self.y_m),
             "verdict": self.verdict.to_dict(),
             "condition": self.condition,
             "output_kind": self.output_kind,
@@ -124,10 +125,6 @@ class PredictionResult:
         """The predicted surface as a trimesh (marching cubes on the occupancy, world metres)."""
         values = self.output if self.output_kind == "occupancy" else self.occupancy
         return surface_mesh(values, self.grid)
-
-
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
 
 
 def surface_mesh(values: np.ndarray, grid: GridSpec, level: float = 0.5):

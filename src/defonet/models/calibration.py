@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from defonet.errors import UserError
+from defonet.outputs import finite_or_none  # null = +inf (too few samples)
 
 #: The conformity scores: `absolute` |ŷ − y| (a constant half-width q), or `relative`
 #: |ŷ − y| / (max(ŷ, 0) + floor) (half-width q·(max(ŷ, 0) + floor)). The readout's error grows
@@ -95,10 +96,10 @@ class Calibration:
 
     def to_dict(self) -> dict:
         return {"method": "split_conformal", "alpha": self.alpha, "score": self.score,
-                "scale_floor_m": self.scale_floor_m, "quantile": _json_float(self.quantile),
+                "scale_floor_m": self.scale_floor_m, "quantile": finite_or_none(self.quantile),
                 "n": self.n, "split": self.split, "samples": list(self.samples),
                 "group_by": self.group_by,
-                "groups": {k: {"quantile": _json_float(q), "n": n}
+                "groups": {k: {"quantile": finite_or_none(q), "n": n}
                            for k, (q, n) in self.groups.items()}}
 
     @classmethod
@@ -112,10 +113,10 @@ class Calibration:
             score = str(data["score"])
             if score not in SCORES:
                 raise ValueError(f"unknown score {score!r}")
-            groups = {str(k): (_from_json_float(v["quantile"]), int(v["n"]))
+            groups = {str(k): (_quantile_from_json(v["quantile"]), int(v["n"]))
                       for k, v in dict(data.get("groups") or {}).items()}
             return cls(alpha=alpha, score=score, scale_floor_m=float(data["scale_floor_m"]),
-                       quantile=_from_json_float(data["quantile"]), n=int(data["n"]),
+                       quantile=_quantile_from_json(data["quantile"]), n=int(data["n"]),
                        split=str(data["split"]), samples=tuple(str(s) for s in data["samples"]),
                        group_by=data.get("group_by"), groups=groups)
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -136,11 +137,7 @@ def scores(predicted_m, fem_m, score: str, floor_m: float) -> np.ndarray:
     return errors if score == "absolute" else errors / scale_m(predicted, floor_m)
 
 
-def _json_float(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None  # None = +inf (too few samples)
-
-
-def _from_json_float(value) -> float:
+def _quantile_from_json(value) -> float:
     if value is None:
         return math.inf
     value = float(value)

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from defonet.errors import UserError
+from defonet.outputs import finite_or_none
 from defonet.physics.loads import TURTLEBOT2_CLEARANCE_M  # paper §IV-A: 0.015 m
 
 __all__ = ["SAFE", "TURTLEBOT2_CLEARANCE_M", "UNCERTAIN", "UNSAFE", "Estimate", "Verdict",
@@ -70,17 +71,13 @@ class Verdict:
         return {
             "status": self.status,
             "safe": self.safe,
-            "deflection_m": _json_float(self.deflection_m),
+            "deflection_m": finite_or_none(self.deflection_m),
             "clearance_m": self.clearance_m,
-            "margin_m": _json_float(self.margin_m),
-            "interval_m": None if interval is None else [_json_float(v) for v in interval],
+            "margin_m": finite_or_none(self.margin_m),
+            "interval_m": None if interval is None else [finite_or_none(v) for v in interval],
             "confidence": self.confidence,
             "reason": self.reason,
         }
-
-
-def _json_float(value: float) -> float | None:
-    return None if not math.isfinite(value) else float(value)
 
 
 def check_clearance_m(clearance_m: float) -> float:
