@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from defonet.config import compose  # noqa: E402
 from defonet.data import simulate as sim  # noqa: E402
+from defonet.geometry import kernels  # noqa: E402
 from defonet.geometry.voxelize import voxelize_mesh  # noqa: E402
 from defonet.physics import beam  # noqa: E402
 from defonet.physics.fem import solve, solve_wheel_path  # noqa: E402
@@ -57,12 +58,14 @@ def bench_dataset_sample(dataset: str, scene, reps: int) -> dict:
     _, cold_wall, cold_cpu = timed(cold_solve, max(1, reps // 2))
     solution, fem_wall, fem_cpu = timed(lambda: solve(scene), reps)
     _, vox_wall, vox_cpu = timed(lambda: voxelize_mesh(solution.deformed_mesh, grid, 3.0), reps)
+    _, ref_wall, _ = timed(lambda: voxelize_mesh(solution.deformed_mesh, grid, 3.0,
+                                                 engine="reference"), max(1, reps // 2))
     _, view_wall, view_cpu = timed(
         lambda: sim.synthetic_view_occupancy(scene, grid, view, noise_seed=0), reps)
     return {"dataset": dataset, "unknowns": solution.n_unknowns, "fem_cold_s": cold_wall,
             "fem_cold_cpu_s": cold_cpu,
             "fem_s": fem_wall, "fem_cpu_s": fem_cpu, "voxelise_s": vox_wall,
-            "voxelise_cpu_s": vox_cpu, "view_s": view_wall, "view_cpu_s": view_cpu,
+            "voxelise_cpu_s": vox_cpu, "voxelise_reference_s": ref_wall, "view_s": view_wall, "view_cpu_s": view_cpu,
             "sample_s": fem_wall + vox_wall + view_wall,
             "sample_cpu_s": fem_cpu + vox_cpu + view_cpu,
             "max_deflection_m": solution.max_deflection_m,
@@ -131,7 +134,9 @@ def main() -> int:
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):
-        solve(BridgeScene(0.6, 0.3, 0.006, "plywood", 100.0, 0.3))  # warm caches / imports
+        warm = solve(BridgeScene(0.6, 0.3, 0.006, "plywood", 100.0, 0.3))  # caches / imports
+        voxelize_mesh(warm.deformed_mesh, sim.grid_from_config(
+            sim._plain(compose("simulate", ["dataset=bridge"]))["dataset"]), 3.0)  # numba JIT
         samples = [
             bench_dataset_sample("bridge", BridgeScene(0.6, 0.3, 0.006, "plywood",
                                                        robot_weight_n(5.0), 0.3), args.reps),
@@ -149,13 +154,16 @@ def main() -> int:
     from defonet import hardware
 
     print(f"CPU: {hardware.describe_cpu()}\n")
-    print("| dataset | unknowns | FEM first s (cpu) | FEM s (cpu) | voxelise s (cpu) | view s (cpu) "
-          "| sample s (cpu) |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"Voxeliser: {'compiled (numba)' if kernels.AVAILABLE else 'numpy reference'}; the "
+          "reference column is the numpy voxeliser the compiled one is tested against.\n")
+    print("| dataset | unknowns | FEM first s (cpu) | FEM s (cpu) | voxelise s (cpu) | voxelise "
+          "reference s | view s (cpu) | sample s (cpu) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in samples:
         print(f"| {r['dataset']} | {r['unknowns']} | {r['fem_cold_s']:.3f} ({r['fem_cold_cpu_s']:.3f})"
               f" | {r['fem_s']:.3f} ({r['fem_cpu_s']:.3f}) | "
-              f"{r['voxelise_s']:.3f} ({r['voxelise_cpu_s']:.3f}) | {r['view_s']:.3f} "
+              f"{r['voxelise_s']:.3f} ({r['voxelise_cpu_s']:.3f}) | "
+              f"{r['voxelise_reference_s']:.3f} | {r['view_s']:.3f} "
               f"({r['view_cpu_s']:.3f}) | {r['sample_s']:.3f} ({r['sample_cpu_s']:.3f}) |")
     print("\n| bridge case (robot + 5 kg, full-width strip) | FEM mm | beam mm | error % |")
     print("|---|---|---|---|")

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from defonet.errors import UserError
+from defonet.geometry import kernels
 from defonet.geometry.grid import GridSpec
 
 #: Default number of rays per voxel side for the volume fraction (8 × 8 rays per column).
@@ -40,6 +41,17 @@ from defonet.geometry.grid import GridSpec
 DEFAULT_RAYS_PER_VOXEL = 8
 #: Below this fraction a voxel counts as untouched (cancellation residue of the ramp sums).
 _FRACTION_EPS = 1e-9
+
+
+ENGINES = ("auto", "compiled", "reference")
+
+
+def _use_compiled(engine: str) -> bool:
+    if engine not in ENGINES:
+        raise ValueError(f"voxeliser engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "compiled" and not kernels.AVAILABLE:
+        raise UserError("the compiled voxeliser needs numba: pip install 'defonet[train]'")
+    return engine == "compiled" or (engine == "auto" and kernels.AVAILABLE)
 
 
 @dataclass
@@ -80,13 +92,18 @@ def _canonical_edges(v0: np.ndarray, v1: np.ndarray):
     return lo[:, 0], lo[:, 1], d[:, 0], d[:, 1], direction, tie
 
 
-def rasterize_triangles(tri_ij: np.ndarray, n_i: int, n_j: int) -> RasterHits:
+def rasterize_triangles(tri_ij: np.ndarray, n_i: int, n_j: int,
+                        engine: str = "auto") -> RasterHits:
     """All integer lattice points (i, j), 0 ≤ i < n_i, 0 ≤ j < n_j, inside each 2-D triangle.
 
     `tri_ij` is (T, 3, 2) in lattice units. Triangles with zero area (e.g. vertical faces seen
     along z) are skipped: a ray parallel to a face never crosses it. Points on shared edges or
     vertices go to exactly one triangle of a consistently triangulated surface.
+    `engine`: "compiled" (`defonet.geometry.kernels`, bit-identical hits), "reference" (numpy)
+    or "auto" (compiled where numba is installed).
     """
+    if _use_compiled(engine):
+        return RasterHits(*kernels.rasterize(tri_ij, n_i, n_j))
     tri_ij = np.asarray(tri_ij, dtype=np.float64)
     a, b, c = tri_ij[:, 0], tri_ij[:, 1], tri_ij[:, 2]
     area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
@@ -143,15 +160,19 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _column_hits(
-    vertices_vox: np.ndarray, faces: np.ndarray, resolution: int, rays: int, offset: float
+    vertices_vox: np.ndarray, faces: np.ndarray, resolution: int, rays: int, offset: float,
+    engine: str = "auto",
 ):
     """Hits of +z rays at lattice points x = (i + offset) / rays (voxel units) with the mesh.
 
     Returns (ray_i, ray_j, z_vox, winding_delta) with one entry per hit.
     """
     tri_ij = vertices_vox[faces][:, :, :2] * rays - offset
-    hits = rasterize_triangles(tri_ij, resolution * rays, resolution * rays)
-    z = np.einsum("mk,mk->m", hits.weights, vertices_vox[faces[hits.triangle], 2])
+    hits = rasterize_triangles(tri_ij, resolution * rays, resolution * rays, engine)
+    if _use_compiled(engine):
+        z = kernels.hit_heights(hits.triangle, hits.weights, vertices_vox[faces][:, :, 2])
+    else:
+        z = np.einsum("mk,mk->m", hits.weights, vertices_vox[faces[hits.triangle], 2])
     # A face seen counter-clockwise from above has an upward normal (outward-oriented mesh):
     # moving up through it leaves the body.
     return hits.i, hits.j, z, -hits.orientation
@@ -188,14 +209,14 @@ def volume_fraction(
     faces: np.ndarray,
     resolution: int,
     rays_per_voxel: int = DEFAULT_RAYS_PER_VOXEL,
+    engine: str = "auto",
 ) -> np.ndarray:
     """Volume fraction per voxel by S × S supersampled column rays with analytic z-overlap."""
     s = int(rays_per_voxel)
-    ri, rj, z, delta = _column_hits(vertices_vox, faces, resolution, s, 0.5)
+    ri, rj, z, delta = _column_hits(vertices_vox, faces, resolution, s, 0.5, engine)
     column = (ri // s) * resolution + rj // s
-    fraction = _column_ramp_sums(
-        column, z, delta, resolution * resolution, resolution, 1.0 / (s * s)
-    )
+    ramp_sums = kernels.ramp_sums if _use_compiled(engine) else _column_ramp_sums
+    fraction = ramp_sums(column, z, delta, resolution * resolution, resolution, 1.0 / (s * s))
     # An inward-oriented mesh gives negative lengths everywhere: fix the orientation globally.
     if fraction.sum() < 0:
         fraction = -fraction
@@ -203,10 +224,10 @@ def volume_fraction(
 
 
 def inside_voxel_centres(
-    vertices_vox: np.ndarray, faces: np.ndarray, resolution: int
+    vertices_vox: np.ndarray, faces: np.ndarray, resolution: int, engine: str = "auto"
 ) -> np.ndarray:
     """Whether each voxel centre lies inside the body (non-zero winding on the centre ray)."""
-    ri, rj, z, delta = _column_hits(vertices_vox, faces, resolution, 1, 0.5)
+    ri, rj, z, delta = _column_hits(vertices_vox, faces, resolution, 1, 0.5, engine)
     ray_id = ri * resolution + rj
     rays, inverse = np.unique(ray_id, return_inverse=True)
     steps = np.zeros((len(rays), resolution + 1))
@@ -292,10 +313,13 @@ def unsigned_distance_band(
     band_voxels: float,
     candidates: int = 8,
     sample_spacing_voxels: float = 1.0,
+    engine: str = "auto",
 ) -> np.ndarray:
     """Distance (voxel units) from each voxel centre to the mesh within `band_voxels`.
 
-    Centres farther than the band keep `band_voxels`. For a centre in the band, the triangles
+    Centres farther than the band keep `band_voxels`. Compiled engine: exact, every centre
+    against every triangle whose bounding box it is within the band of (`candidates` and
+    `sample_spacing_voxels` unused). Reference engine: for a centre in the band, the triangles
     owning its `candidates` nearest surface samples are measured exactly (point–triangle
     distance) and the smallest wins; the nearest triangle is among them unless more than
     `candidates` samples of other triangles lie closer than `sample_spacing_voxels` beyond the
@@ -303,10 +327,12 @@ def unsigned_distance_band(
     brute force on 64³ FEM meshes: 0 on a bent plank (2 336 triangles), < 0.01 voxel on an
     indented foam block (6 320 triangles).
     """
+    tri = vertices_vox[faces]
+    if _use_compiled(engine):
+        return kernels.distance_band(tri, resolution, band_voxels)
     from scipy import ndimage
     from scipy.spatial import cKDTree
 
-    tri = vertices_vox[faces]
     distance = np.full((resolution,) * 3, float(band_voxels))
     samples, owner = _surface_samples(tri, sample_spacing_voxels)
     cell = np.floor(samples).astype(np.int64)
@@ -353,11 +379,13 @@ def voxelize_mesh(
     grid: GridSpec,
     truncation_voxels: float = 3.0,
     rays_per_voxel: int = DEFAULT_RAYS_PER_VOXEL,
+    engine: str = "auto",
 ) -> VoxelGrids:
     """Fraction, conservative binary and TSDF grids of a closed triangle mesh on `grid`.
 
     The mesh should be closed (watertight); its orientation may be outward or inward. Parts
-    outside the grid are cut off.
+    outside the grid are cut off. `engine` picks the compiled kernels or the numpy reference
+    (see `rasterize_triangles`; the TSDFs of the two differ by < 0.01 voxel, measured).
     """
     if not truncation_voxels > 0:
         raise UserError(f"truncation_voxels must be positive, got {truncation_voxels!r}")
@@ -366,14 +394,15 @@ def voxelize_mesh(
     vertices, faces = _mesh_arrays(mesh)
     vertices_vox = grid.to_voxel(vertices)
     r = grid.resolution
-    fraction = volume_fraction(vertices_vox, faces, r, int(rays_per_voxel))
+    fraction = volume_fraction(vertices_vox, faces, r, int(rays_per_voxel), engine)
     fraction[fraction <= _FRACTION_EPS] = 0.0
     binary = fraction > 0
     if not binary.any():
         # A body narrower than the ray spacing: fall back to the voxels holding its vertices.
         binary = _vertex_voxels(vertices_vox, r)
-    distance = unsigned_distance_band(vertices_vox, faces, r, float(truncation_voxels))
-    inside = inside_voxel_centres(vertices_vox, faces, r)
+    distance = unsigned_distance_band(vertices_vox, faces, r, float(truncation_voxels),
+                                      engine=engine)
+    inside = inside_voxel_centres(vertices_vox, faces, r, engine)
     tsdf = np.where(inside, -distance, distance)
     return VoxelGrids(
         fraction=fraction.astype(np.float32),
