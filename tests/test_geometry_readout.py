@@ -129,3 +129,25 @@ def test_one_ragged_column_does_not_become_the_max_deflection():
     as_torch = max_deflection_voxels_torch(torch.from_numpy(flat)[None],
                                            torch.from_numpy(ragged)[None], "tsdf")
     assert float(as_torch[0]) == pytest.approx(robust.max_voxels, abs=1e-4)
+
+
+def test_median_smoothing_equals_numpys_nanmedian_of_each_window(rng):
+    import warnings
+
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    from defonet.geometry.readout import median_smoothed
+
+    for radius in (1, 2):
+        sag = rng.normal(size=(2, 17, 13))
+        sag[rng.random(sag.shape) < 0.35] = np.nan  # windows with 0..9 defined values
+        sag[0, :4, :4] = np.nan  # an all-NaN window
+        padded = np.pad(sag, [(0, 0), (radius, radius), (radius, radius)],
+                        constant_values=np.nan)
+        windows = sliding_window_view(padded, (2 * radius + 1,) * 2, axis=(-2, -1))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            expected = np.nanmedian(windows, axis=(-2, -1))
+        expected = np.where(np.isnan(sag), np.nan, expected)
+        np.testing.assert_array_equal(median_smoothed(sag, radius), expected)
+    assert median_smoothed(sag, 0) is sag

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -204,11 +205,20 @@ def save_depth_png(path: str | Path, depth_m: np.ndarray) -> Path:
 
 # ------------------------------------------------------------------------ points and grids
 def pixel_rays_cam(camera: PinholeCamera) -> np.ndarray:
-    """Per pixel (H, W, 3), the camera-frame ray scaled to unit z."""
-    u, v = np.meshgrid(np.arange(camera.width_px), np.arange(camera.height_px))
-    return np.stack(
-        [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones(u.shape)], axis=-1
-    )
+    """Per pixel (H, W, 3), the camera-frame ray scaled to unit z (read-only, cached)."""
+    return _pixel_rays(camera.width_px, camera.height_px, camera.fx, camera.fy, camera.cx,
+                       camera.cy)[0]
+
+
+@lru_cache(maxsize=8)
+def _pixel_rays(width_px: int, height_px: int, fx: float, fy: float, cx: float, cy: float):
+    """(rays (H, W, 3), their lengths (H, W)) of one set of intrinsics: a robot's camera
+    never changes, and building them is most of a 640×480 back-projection's cost."""
+    u, v = np.meshgrid(np.arange(width_px), np.arange(height_px))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(u.shape)], axis=-1)
+    lengths = np.linalg.norm(rays, axis=-1)
+    rays.flags.writeable = lengths.flags.writeable = False
+    return rays, lengths
 
 
 def backproject(
@@ -225,11 +235,13 @@ def backproject(
             f"{depth.shape[0] if depth.ndim else '?'} px, the camera is "
             f"{camera.width_px}x{camera.height_px} px"
         )
-    valid = np.isfinite(depth) & (depth > 0)
-    rays = pixel_rays_cam(camera)[valid]
-    z = depth[valid]
+    valid = np.flatnonzero(np.isfinite(depth) & (depth > 0))
+    all_rays, all_lengths = _pixel_rays(camera.width_px, camera.height_px, camera.fx,
+                                        camera.fy, camera.cx, camera.cy)
+    rays = all_rays.reshape(-1, 3)[valid]
+    z = depth.reshape(-1)[valid]
     if depth_offset_m:
-        z = z + depth_offset_m / np.linalg.norm(rays, axis=1)
+        z = z + depth_offset_m / all_lengths.reshape(-1)[valid]
     return camera.to_world(rays * z[:, None])
 
 

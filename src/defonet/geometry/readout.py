@@ -27,7 +27,6 @@ validation); the tests hold the two implementations equal.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,7 +143,12 @@ DEFAULT_SMOOTHING_VOXELS = 1
 
 
 def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
-    """NaN-aware (2r+1)² median of a (..., X, Y) sag map; undefined columns stay NaN."""
+    """NaN-aware (2r+1)² median of a (..., X, Y) sag map; undefined columns stay NaN.
+
+    Equal to `np.nanmedian` over each window (the mean of the two middle values for an even
+    count), computed by one sort of all windows: `np.nanmedian` falls back to a per-window
+    loop when windows hold NaN, ~10 ms for a 64² map against ~1 ms here.
+    """
     if radius <= 0:
         return sag
     from numpy.lib.stride_tricks import sliding_window_view
@@ -153,9 +157,11 @@ def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
     pad = [(0, 0)] * (sag.ndim - 2) + [(radius, radius), (radius, radius)]
     windows = sliding_window_view(np.pad(sag, pad, constant_values=np.nan), (width, width),
                                   axis=(-2, -1))
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows → NaN, as wanted
-        smoothed = np.nanmedian(windows, axis=(-2, -1))
+    ordered = np.sort(windows.reshape(*windows.shape[:-2], width * width), axis=-1)  # NaN last
+    count = np.sum(~np.isnan(ordered), axis=-1)
+    low = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
+    high = np.take_along_axis(ordered, (count // 2)[..., None], axis=-1)[..., 0]
+    smoothed = np.where(count > 0, (low + high) / 2, np.nan)
     return np.where(np.isnan(sag), np.nan, smoothed)
 
 
