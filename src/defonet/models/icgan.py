@@ -144,10 +144,8 @@ class IcGAN(L.LightningModule):
         self.log("train/lr", lr, on_step=False, on_epoch=True, sync_dist=True)
         self.log("train/critic_lr", self.critic_lr(lr), on_step=False, on_epoch=True, sync_dist=True)
 
-    def _critic_step(self, batch, opt_d) -> dict[str, torch.Tensor]:
+    def _critic_step(self, batch, opt_d, fake: torch.Tensor) -> dict[str, torch.Tensor]:
         x, c = batch["input"], batch["condition"]
-        with torch.no_grad():
-            fake = self._fake_channels(self.generator(x, c))
         real = self._real_channels(batch)
         d_real = self._score(x, real, c)
         d_fake = self._score(x, fake, c)
@@ -166,13 +164,17 @@ class IcGAN(L.LightningModule):
         opt_g, opt_d = self.optimizers()
         x, c = batch["input"], batch["condition"]
         logs: dict[str, torch.Tensor] = {}
+        # One generator forward serves the critic steps and the generator step: the critic
+        # steps do not change the generator, so a second forward would recompute the same
+        # values (it cost ~12 % of an IcGAN step on CPU).
+        out = self.generator(x, c)
         if self.adversarial:
+            fake = self._fake_channels({k: v.detach() for k, v in out.items()})
             self.critic.requires_grad_(True)
             for _ in range(self.loss.critic_steps):
-                logs.update(self._critic_step(batch, opt_d))
+                logs.update(self._critic_step(batch, opt_d, fake))
             # The generator step must not leave gradients in (or spend time on) the critic.
             self.critic.requires_grad_(False)
-        out = self.generator(x, c)
         terms = self._ae_terms(out, batch)
         fake_scores = None
         if self.adversarial:
