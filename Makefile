@@ -27,8 +27,13 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests $(wildcard benchmarks)
 
+# Two pytest workers, each module on one worker (its module fixtures are built once), BLAS and
+# torch single-threaded in each so the two do not oversubscribe 2 cores (measured: 15 min 25 s
+# serial, ~10 min like this). TEST_WORKERS=0 runs serially in one process.
+TEST_WORKERS ?= 2
 test: lint
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+	  $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 repro: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro

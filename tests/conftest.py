@@ -16,3 +16,14 @@ def rng():
     import numpy as np
 
     return np.random.default_rng(0)
+
+
+# The modules that take longest (measured with --durations), started first: with two workers
+# and one module per worker at a time, a long module started last would run alone at the end.
+LONGEST_FIRST = ("test_pipeline_e2e.py", "test_physics_contact.py", "test_bad_input_catalogue.py",
+                 "test_scale_ddp.py", "test_reliability_kill_resume.py", "test_simulate.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order kept within
