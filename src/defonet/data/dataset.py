@@ -37,6 +37,7 @@ import numpy as np
 
 from defonet import outputs
 from defonet.errors import DataError, UserError, one_line
+from defonet.filekinds import require_kind
 from defonet.geometry.grid import GridSpec
 
 FORMAT_VERSION = 1
@@ -290,6 +291,7 @@ class Dataset:
             raise DataError(f"dataset not found: {self.root}")
         if not manifest_path.is_file():
             raise DataError(f"dataset {self.root} has no {MANIFEST} (not a dataset, or incomplete)")
+        require_kind(manifest_path, ("text", "empty"), "dataset manifest", "JSON text")
         raw = manifest_path.read_bytes()
         try:
             self.manifest = json.loads(raw.decode("utf-8"))

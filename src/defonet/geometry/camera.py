@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.errors import ConfigError, UserError
+from defonet.filekinds import require_kind
 
 #: Kinect v1 depth intrinsics at 640 × 480 (the usual calibration, fx ≈ fy ≈ 525 px).
 KINECT_FOCAL_PX_AT_640 = 525.0
@@ -257,6 +258,7 @@ class PinholeCamera:
         path = Path(path)
         if not path.is_file():
             raise UserError(f"camera file not found: {path}")
+        require_kind(path, ("text", "empty"), "camera file", "YAML text")
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8"))
         except (yaml.YAMLError, UnicodeDecodeError) as exc:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.errors import UserError
+from defonet.filekinds import require_kind
 from defonet.geometry.camera import PinholeCamera
 from defonet.geometry.grid import GridSpec
 from defonet.geometry.voxelize import rasterize_triangles
@@ -120,8 +121,10 @@ def load_depth_image(
         raise UserError(f"depth image not found: {path}")
     suffix = path.suffix.lower()
     if suffix == ".png":
+        require_kind(path, ("png",), "depth image", "a PNG (16-bit millimetres)")
         depth = _read_png_mm(path).astype(np.float64) / 1000.0
     elif suffix == ".npy":
+        require_kind(path, ("npy",), "depth image", "a NumPy .npy array (float metres)")
         depth = _read_npy_m(path)
     else:
         raise UserError(

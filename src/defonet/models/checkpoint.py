@@ -20,6 +20,7 @@ from defonet import outputs
 from defonet.data.conditions import ConditionEncoder
 from defonet.data.dataset import ConditionField
 from defonet.errors import ConfigError, UserError, one_line
+from defonet.filekinds import require_kind
 from defonet.geometry.grid import GridSpec
 from defonet.models.calibration import Calibration
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
@@ -163,6 +164,7 @@ class LoadedGenerator:
 def _read(path: Path) -> dict:
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
+    require_kind(path, ("zip", "pickle"), "checkpoint", "a PyTorch checkpoint (generator.pt)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, wrong file type, unsafe pickle ...

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.errors import UserError
+from defonet.filekinds import require_kind
 
 REGION_KINDS = ("floor", "wall", "foam", "bridge")
 DEFORMABLE_KINDS = ("foam", "bridge")
@@ -223,6 +224,7 @@ def load_terrain(path: str | Path) -> TerrainMap:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"map file not found: {path}")
+    require_kind(path, ("text", "empty"), "map file", "YAML text")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:

@@ -36,6 +36,7 @@ from defonet.data.dataset import SPLITS, ConditionField, Sample, write_dataset
 from defonet.data.importers.options import SourceOptions
 from defonet.data.importers.physnet import tsdf_from_binary
 from defonet.errors import DataError, UserError
+from defonet.filekinds import require_kind
 from defonet.geometry.grid import GridSpec
 
 RESERVED_COLUMNS = ("name", "split")
@@ -135,6 +136,7 @@ def read_comsol_export(path: str | Path, options: ComsolOptions | None = None) -
     path = Path(path)
     if not path.is_file():
         raise DataError(f"COMSOL export not found: {path}")
+    require_kind(path, ("text",), "COMSOL export", "a text grid export")
     n_header, header_line = _header(path, options.header_lines)
     try:
         table = np.loadtxt(path, skiprows=n_header, ndmin=2, comments="%", dtype=np.float64)
@@ -188,6 +190,7 @@ def read_comsol_export(path: str | Path, options: ComsolOptions | None = None) -
 
 
 def _rows_from_csv(path: Path) -> list[dict]:
+    require_kind(path, ("text", "empty"), "COMSOL conditions file", "CSV text")
     try:
         with open(path, newline="", encoding="utf-8") as handle:
             reader = csv.DictReader(handle)
@@ -211,6 +214,7 @@ def _rows_from_csv(path: Path) -> list[dict]:
 
 
 def _rows_from_yaml(path: Path) -> tuple[list[dict], dict[str, dict]]:
+    require_kind(path, ("text", "empty"), "COMSOL conditions file", "YAML text")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
