@@ -245,6 +245,12 @@ CASES: list[Case] = [
          r"nowhere\.npy"),
     Case("depth of unsupported format", "depth", "defonet",
          predict_with(depth="{fx}/camera.yaml"), r"camera\.yaml|extension"),
+    Case("depth .npy that is a PNG image", "depth", "defonet",
+         predict_with(depth="{fx}/png_named.npy"), r"png_named\.npy is a PNG image"),
+    Case("depth .png that is a JPEG photo", "depth", "defonet",
+         predict_with(depth="{fx}/photo.png"), r"photo\.png is a JPEG image"),
+    Case("camera file that is a PNG image", "depth", "defonet",
+         predict_with(camera="{fx}/image.png"), r"image\.png is a PNG image"),
     Case("empty region of interest", "depth", "defonet",
          (*PREDICT_OK, "--roi", "5", "5", "5", "6", "6", "6"), r"roi|point|grid"),
     Case("inverted region of interest", "depth", "defonet",
@@ -286,6 +292,8 @@ CASES: list[Case] = [
           "--thickness-m", "0.006", "--load-position-m", "0.9"), r"load-position|span"),
     Case("route map missing", "cli", "defonet",
          ("route", "--map", "{fx}/nowhere.yaml"), r"nowhere\.yaml"),
+    Case("route map that is a NumPy array", "cli", "defonet",
+         ("route", "--map", "{fx}/depth.npy"), r"depth\.npy is a NumPy \.npy array"),
     Case("JSON output into a folder", "cli", "defonet",
          ("assess-bridge", "--material", "plywood", "--length-m", "0.6", "--width-m", "0.3",
           "--thickness-m", "0.006", "--json", "{fx}"), r"output|folder"),
@@ -495,6 +503,12 @@ def build_fixtures(fx: Path) -> None:
     np.save(fx / "depth_small.npy", depth[::2, ::2].copy())
     np.save(fx / "depth_nan.npy", np.full_like(depth, np.nan))
     np.save(fx / "depth_3d.npy", np.stack([depth, depth]))
+    # files of the wrong kind behind a plausible name (refused by their magic bytes)
+    from PIL import Image
+
+    Image.fromarray(np.zeros((4, 4), np.uint16)).save(fx / "image.png")
+    (fx / "png_named.npy").write_bytes((fx / "image.png").read_bytes())
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(fx / "photo.png", format="JPEG")
     (fx / "depth").mkdir()  # a folder that is no dataset
     (fx / "depth" / "readme.txt").write_text("not a dataset\n")
 
