@@ -98,6 +98,49 @@ def _checkpoint_state(path: Path) -> dict:
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
+def test_the_next_training_closes_runs_left_running_by_dead_processes(tmp_path):
+    # What a kill -9 leaves behind, made by hand: RUNNING runs tagged with their process. Only
+    # the one whose process is gone on this host is closed; a live one, another host's and an
+    # untagged one stay as they are.
+    from mlflow.tracking import MlflowClient
+
+    from defonet.config import compose
+    from defonet.tracking import HOST_TAG, PID_TAG, close_dead_runs, worker_identity
+    from defonet.training import train
+    from factories import tiny_train_overrides
+
+    work = tmp_path / "run"
+    uri = f"sqlite:///{work / 'mlflow.db'}"
+    work.mkdir()
+    client = MlflowClient(uri)
+    experiment = client.create_experiment("defonet-bridge",
+                                          artifact_location=(work / "mlartifacts").as_uri())
+    gone = subprocess.Popen([PYTHON, "-c", "pass"])
+    gone.wait()
+    host = worker_identity()[HOST_TAG]
+
+    def running_run(tags=None) -> str:
+        return client.create_run(experiment, tags=tags or {}).info.run_id
+
+    dead = running_run({HOST_TAG: host, PID_TAG: str(gone.pid)})
+    alive = running_run({HOST_TAG: host, PID_TAG: str(os.getpid())})
+    elsewhere = running_run({HOST_TAG: "another-host", PID_TAG: str(gone.pid)})
+    untagged = running_run()
+    assert close_dead_runs(uri, "no-such-experiment") == []
+
+    result = train(compose("train", tiny_train_overrides(
+        make_dataset(tmp_path / "data", n_train=8, n_val=4), work, "trainer.max_epochs=1",
+        "image_every_n_epochs=0")))
+
+    status = {run_id: client.get_run(run_id).info.status
+              for run_id in (dead, alive, elsewhere, untagged, result.run_id)}
+    assert status == {dead: "KILLED", alive: "RUNNING", elsewhere: "RUNNING",
+                      untagged: "RUNNING", result.run_id: "FINISHED"}
+    assert "ended without closing" in client.get_run(dead).data.tags["defonet.closed_because"]
+    # the new run names its own process, so a later training can tell whether it died
+    assert client.get_run(result.run_id).data.tags[PID_TAG] == str(os.getpid())
+
+
 def test_killed_training_resumes_at_the_saved_step_with_its_optimiser_state(tmp_path):
     import torch
     from lightning.pytorch.callbacks import Callback

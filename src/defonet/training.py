@@ -372,7 +372,7 @@ def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: 
                  parent_run_id: str | None):
     if not cfg.logger.get("enabled", True):
         return None
-    from defonet.tracking import make_logger, run_exists, run_tags
+    from defonet.tracking import close_dead_runs, make_logger, run_exists, run_tags
 
     uri = str(cfg.logger.tracking_uri)
     run_id_file = model_dir / RUN_ID_FILE
@@ -380,6 +380,9 @@ def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: 
     if resuming and run_id_file.is_file():
         candidate = run_id_file.read_text().strip()
         run_id = candidate if run_exists(uri, candidate) else None
+    for closed in close_dead_runs(uri, str(cfg.logger.experiment_name), keep=run_id):
+        print(f"{cfg.experiment_name}: closed MLflow run {closed} as KILLED: the process that "
+              "ran it is gone", file=sys.stderr)
     tags = run_tags(dataset_hash, str(cfg.scenario), parent_run_id,
                     extra={"experiment_name": str(cfg.experiment_name), "model": str(cfg.model.name)})
     return make_logger(uri, str(cfg.logger.experiment_name), cfg.logger.artifact_location, tags,

@@ -32,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from defonet.config import compose
 from defonet.errors import ConfigError, UserError, one_line
 from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
-from defonet.tracking import redact_credentials, run_exists
+from defonet.tracking import pid_alive, redact_credentials, run_exists, worker_identity
 from defonet.tracking import studies as tracking
 
 log = logging.getLogger(__name__)
@@ -291,29 +291,19 @@ def counted_trials(study) -> list:
     return [t for t in trials if is_counted(t, retried)]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def fail_dead_trials(study, client) -> list[int]:
     """Fail RUNNING trials whose worker died on this host, close their runs, re-enqueue them.
 
     Workers on other hosts are covered by Optuna's heartbeat (failed after the grace period)."""
     from optuna.trial import TrialState
 
-    me = tracking.worker_identity()
+    me = worker_identity()
     failed = []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         attrs = trial.user_attrs
         if attrs.get("worker_host") != me["worker_host"] or "worker_pid" not in attrs:
             continue
-        if attrs["worker_pid"] == me["worker_pid"] or _pid_alive(int(attrs["worker_pid"])):
+        if attrs["worker_pid"] == me["worker_pid"] or pid_alive(int(attrs["worker_pid"])):
             continue
         study._storage.set_trial_user_attr(trial._trial_id, KILLED_ATTR, True)
         if not study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL):
@@ -469,7 +459,7 @@ class _TrialContext:
         from optuna_integration import PyTorchLightningPruningCallback
 
         self.current, self.last_trial = trial, None
-        for key, value in tracking.worker_identity().items():
+        for key, value in worker_identity().items():
             trial.set_user_attr(key, value)
         if not _has_slot(study, trial, n_trials):
             trial.set_user_attr(SURPLUS_ATTR, True)

@@ -10,6 +10,7 @@ explicitly to Lightning's `MLFlowLogger`, never left to a process-wide default.
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 from collections.abc import Mapping
@@ -20,6 +21,9 @@ import numpy as np
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlartifacts"
 PARENT_RUN_TAG = "mlflow.parentRunId"
+#: Tags naming the process that owns a run, so a run left RUNNING by a killed process can be
+#: told from one that is still going (`close_dead_runs`).
+HOST_TAG, PID_TAG = "worker_host", "worker_pid"
 #: MLflow refuses param values longer than this.
 MAX_PARAM_CHARS = 6000
 
@@ -80,8 +84,57 @@ def run_tags(dataset_hash: str, scenario: str, parent_run_id: str | None = None,
     if parent_run_id:
         # MLflow's own nesting tag: the UI shows the run under its parent (one per sweep study).
         tags[PARENT_RUN_TAG] = parent_run_id
+    tags.update({k: str(v) for k, v in worker_identity().items()})
     tags.update({k: str(v) for k, v in (extra or {}).items()})
     return tags
+
+
+def worker_identity() -> dict:
+    """This process: its host name and pid."""
+    return {HOST_TAG: os.uname().nodename, PID_TAG: os.getpid()}
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid exists on this host (one of another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = None) -> list[str]:
+    """End as KILLED every RUNNING run of the experiment whose owning process, on this host,
+    is gone (a kill -9, an out-of-memory kill, a closed laptop lid); returns their ids.
+
+    Runs of other hosts are left alone (their processes cannot be checked from here), and so
+    is `keep` (a run about to be resumed). A pid reused by a new process keeps its old run
+    RUNNING: the check errs on the side of leaving a run open."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    experiment = client.get_experiment_by_name(experiment_name)
+    if experiment is None:
+        return []
+    me = worker_identity()
+    closed = []
+    for run in client.search_runs([experiment.experiment_id], "attributes.status = 'RUNNING'"):
+        tags = run.data.tags
+        if run.info.run_id == keep or tags.get(HOST_TAG) != me[HOST_TAG]:
+            continue
+        try:
+            pid = int(tags[PID_TAG])
+        except (KeyError, ValueError):
+            continue
+        if pid == me[PID_TAG] or pid_alive(pid):
+            continue
+        client.set_tag(run.info.run_id, "defonet.closed_because",
+                       f"process {pid} on {me[HOST_TAG]} ended without closing the run")
+        client.set_terminated(run.info.run_id, status="KILLED")
+        closed.append(run.info.run_id)
+    return closed
 
 
 def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str | Path,

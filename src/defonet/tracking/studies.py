@@ -9,7 +9,6 @@ closed on resume, and no run is ever left RUNNING.
 
 from __future__ import annotations
 
-import os
 import tempfile
 from pathlib import Path
 from urllib.parse import unquote
@@ -129,6 +128,3 @@ def make_trial_run_tagger(trial, parent_run_id: str, study_name: str, tracking_u
 
     return TrialRunTagger()
 
-
-def worker_identity() -> dict:
-    return {"worker_host": os.uname().nodename, "worker_pid": os.getpid()}
