@@ -60,6 +60,22 @@ def sniff(path: str | Path) -> str:
     return "text" if b"\x00" not in head else "binary"
 
 
+def load_user_yaml(path: str | Path, what: str):
+    """The content of a YAML file a user handed in (`what` names it in messages: "camera
+    file"): a missing file, a file of another kind or invalid UTF-8 YAML is one UserError."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{what} not found: {path}")
+    require_kind(path, ("text", "empty"), what, "YAML text")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise UserError(f"{what} {path} is not valid UTF-8 YAML: "
+                        f"{' '.join(str(exc).split())[:300]}") from None
+
+
 def require_kind(path: str | Path, allowed: tuple[str, ...], what: str, expected: str) -> str:
     """The file's kind if it is one of `allowed`, else a one-line UserError such as
     "camera file x.yaml is a PNG image, not YAML text"."""

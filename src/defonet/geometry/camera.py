@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet.errors import ConfigError, UserError
-from defonet.filekinds import require_kind
+from defonet.errors import ConfigError
+from defonet.filekinds import load_user_yaml
 
 #: Kinect v1 depth intrinsics at 640 × 480 (the usual calibration, fx ≈ fy ≈ 525 px).
 KINECT_FOCAL_PX_AT_640 = 525.0
@@ -253,18 +253,7 @@ class PinholeCamera:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> PinholeCamera:
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise UserError(f"camera file not found: {path}")
-        require_kind(path, ("text", "empty"), "camera file", "YAML text")
-        try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise UserError(
-                f"camera file {path} is not valid UTF-8 YAML: {str(exc).splitlines()[0]}"
-            ) from None
+        data = load_user_yaml(path, "camera file")
         if isinstance(data, dict) and isinstance(data.get("camera"), dict):
             data = data["camera"]
         try:

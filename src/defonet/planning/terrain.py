@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.errors import UserError
-from defonet.filekinds import require_kind
+from defonet.filekinds import load_user_yaml
 
 REGION_KINDS = ("floor", "wall", "foam", "bridge")
 DEFORMABLE_KINDS = ("foam", "bridge")
@@ -219,15 +219,4 @@ def terrain_from_dict(data: dict) -> TerrainMap:
 
 def load_terrain(path: str | Path) -> TerrainMap:
     """Read a map YAML (format in the module docstring)."""
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"map file not found: {path}")
-    require_kind(path, ("text", "empty"), "map file", "YAML text")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise UserError(f"map file {path} is not valid UTF-8 YAML: "
-                        f"{' '.join(str(exc).split())[:300]}") from None
-    return terrain_from_dict(data)
+    return terrain_from_dict(load_user_yaml(path, "map file"))
