@@ -323,9 +323,10 @@ def unsigned_distance_band(
     owning its `candidates` nearest surface samples are measured exactly (point–triangle
     distance) and the smallest wins; the nearest triangle is among them unless more than
     `candidates` samples of other triangles lie closer than `sample_spacing_voxels` beyond the
-    true distance, and even then the error is below `sample_spacing_voxels`. Measured against
-    brute force on 64³ FEM meshes: 0 on a bent plank (2 336 triangles), < 0.01 voxel on an
-    indented foam block (6 320 triangles).
+    true distance, and even then the error is below `sample_spacing_voxels`. It computes in
+    float32, which on long coarse triangles (an unloaded plank's 12-triangle box, 60 voxels
+    long) is off by up to 0.14 voxel; against the exact compiled engine it differed by up to
+    0.09 voxel on a loaded 64³ bridge mesh and 2e-6 on a wheel-on-foam mesh.
     """
     tri = vertices_vox[faces]
     if _use_compiled(engine):
@@ -385,7 +386,8 @@ def voxelize_mesh(
 
     The mesh should be closed (watertight); its orientation may be outward or inward. Parts
     outside the grid are cut off. `engine` picks the compiled kernels or the numpy reference
-    (see `rasterize_triangles`; the TSDFs of the two differ by < 0.01 voxel, measured).
+    (see `rasterize_triangles`): identical fraction and binary grids; the reference's TSDF is
+    off by up to ~0.14 voxel from its float32 arithmetic (see `unsigned_distance_band`).
     """
     if not truncation_voxels > 0:
         raise UserError(f"truncation_voxels must be positive, got {truncation_voxels!r}")
