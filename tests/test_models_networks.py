@@ -193,6 +193,50 @@ def test_critic_score_depends_on_the_condition_at_every_layer(layer):
     assert not torch.allclose(a, b)
 
 
+@pytest.mark.parametrize("layer", [0, 1, 2])
+def test_critic_condition_layer_equals_convolving_the_concatenated_masks(layer):
+    # The critic adds the condition's constant masks as a kernel sum instead of convolving them;
+    # it must be the same function as the paper's concatenation — scores, the gradient w.r.t. the
+    # scored pair (what the gradient penalty differentiates) and the weight gradients.
+    from defonet.models.critic import condition_masks
+
+    torch.manual_seed(layer)
+    critic = Critic(critic_spec(resolution=16, in_channels=2, channels=(4, 8, 8),
+                               condition_dim=5, condition_layer=layer))
+
+    def concatenated(pair, cond):
+        h = pair
+        for i, conv in enumerate(critic.convs):
+            if i == layer:
+                h = torch.cat([h, condition_masks(cond, h.shape[-1])], dim=1)
+            h = critic.act(conv(h))
+        return critic.score(h.flatten(1)).squeeze(1)
+
+    pair = torch.rand(3, 2, 16, 16, 16, requires_grad=True)
+    cond = torch.rand(3, 5)
+    grads = []
+    for score in (critic, concatenated):
+        critic.zero_grad()
+        s = score(pair, cond)
+        (d_pair,) = torch.autograd.grad(s.sum(), pair, create_graph=True)
+        (s.sum() + d_pair.square().sum()).backward()
+        grads.append((s.detach(), d_pair.detach(), critic.convs[layer].weight.grad.clone()))
+    for fast, reference in zip(*grads):
+        torch.testing.assert_close(fast, reference, rtol=1e-4, atol=1e-5)
+
+
+def test_constant_channel_response_is_the_convolution_of_ones():
+    from defonet.models.critic import constant_channel_response
+
+    torch.manual_seed(0)
+    weight = torch.randn(3, 2, 4, 4, 4)
+    ones = torch.ones(1, 2, 9, 9, 9)
+    for stride, padding in ((2, 1), (1, 0), (1, 2)):
+        expected = torch.nn.functional.conv3d(ones, weight, stride=stride, padding=padding)[0]
+        response = constant_channel_response(weight, 9, expected.shape[-1], stride, padding)
+        torch.testing.assert_close(response.sum(1), expected, rtol=1e-5, atol=1e-5)
+
+
 def test_critic_is_unbounded_and_has_no_batch_norm():
     critic = Critic(critic_spec(resolution=16, channels=(4, 8), condition_dim=1))
     assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in critic.modules())

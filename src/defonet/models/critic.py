@@ -6,6 +6,13 @@ unbounded linear score (the authors' sigmoid is wrong for a Wasserstein critic).
 replicated into constant block masks at the resolution of the layer it enters and concatenated
 at `condition_layer`: 0 = beside the input, k = after the k-th conv (the paper's choice is 1, the
 "second layer"), `len(channels)` = after the last conv.
+
+A convolution is linear in its input channels, so the layer that takes the condition is computed
+as `conv(features) + conv(masks)`, and the masks' part, constant over space, as a per-channel sum
+of the kernel over the taps that fall inside the grid (`constant_channel_response`). That is the
+same function as convolving the concatenated masks (tested to 1e-5, gradients included) at a
+fraction of the cost: with a 36-value condition entering 8 feature channels, the masks were 80 %
+of that layer's input and most of the critic's — and of the gradient penalty's — time.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from defonet.config import spec_from_mapping
@@ -63,6 +71,39 @@ def condition_masks(condition: torch.Tensor, resolution: int) -> torch.Tensor:
     return condition.view(b, d, 1, 1, 1).expand(b, d, resolution, resolution, resolution)
 
 
+def tap_inside(size_in: int, size_out: int, kernel: int, stride: int, padding: int,
+               like: torch.Tensor) -> torch.Tensor:
+    """(size_out, kernel) 0/1: whether tap k of output i reads a voxel inside the grid (one
+    axis); the rest read the zero padding."""
+    i = torch.arange(size_out, device=like.device).view(-1, 1)
+    k = torch.arange(kernel, device=like.device).view(1, -1)
+    position = i * stride - padding + k
+    return ((position >= 0) & (position < size_in)).to(like.dtype)
+
+
+def constant_channel_response(weight: torch.Tensor, size_in: int, size_out: int, stride: int,
+                              padding: int) -> torch.Tensor:
+    """Response of a 3-D convolution with kernels `weight` (O, D, k, k, k) to D input channels
+    that are each 1 everywhere: (O, D, S, S, S), S = size_out. It is the kernel summed over the
+    taps inside the grid, contracted one axis at a time (the inside-taps are separable)."""
+    inside = tap_inside(size_in, size_out, weight.shape[-1], stride, padding, weight)
+    response = torch.einsum("odxyz,kz->odxyk", weight, inside)
+    response = torch.einsum("odxyk,jy->odxjk", response, inside)
+    return torch.einsum("odxjk,ix->odijk", response, inside)
+
+
+def conv_with_constant_channels(conv: nn.Conv3d, features: torch.Tensor,
+                                values: torch.Tensor) -> torch.Tensor:
+    """`conv(cat[features, masks])` where masks are `values` (B, D) each replicated over the
+    grid, computed without materialising the masks (see the module docstring)."""
+    n = features.shape[1]
+    weight = conv.weight
+    out = F.conv3d(features, weight[:, :n], conv.bias, conv.stride, conv.padding)
+    response = constant_channel_response(weight[:, n:], features.shape[-1], out.shape[-1],
+                                         conv.stride[0], conv.padding[0])
+    return out + torch.einsum("bd,odxyz->boxyz", values.to(out.dtype), response)
+
+
 class Critic(nn.Module):
     def __init__(self, spec: CriticSpec):
         super().__init__()
@@ -90,9 +131,10 @@ class Critic(nn.Module):
         """`pair` (B, in_channels, R, R, R), `condition` (B, D) → scores (B,)."""
         h = pair
         for i, conv in enumerate(self.convs):
-            if i == self.spec.condition_layer:
-                h = self._with_condition(h, condition)
-            h = self.act(conv(h))
+            if i == self.spec.condition_layer and self.spec.condition_dim:
+                h = self.act(conv_with_constant_channels(conv, h, condition))
+            else:
+                h = self.act(conv(h))
         if self.spec.condition_layer == len(self.convs):
             h = self._with_condition(h, condition)
         return self.score(h.flatten(1)).squeeze(1)
