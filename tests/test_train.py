@@ -162,6 +162,64 @@ def test_same_seed_gives_identical_metrics_and_resume_continues(dataset, tmp_pat
     assert resumed.monitor_value <= second.monitor_value
 
 
+class AverageAtBest(Callback):
+    """Snapshots of the averaged and the raw generator whenever the export takes an epoch."""
+
+    def __init__(self, export_of):
+        self.export_of = export_of
+        self.averaged = self.raw = None
+
+    def on_validation_end(self, trainer, pl_module):
+        export = self.export_of(trainer)
+        if not trainer.sanity_checking and export.best_epoch == trainer.current_epoch:
+            self.averaged = {k: v.clone() for k, v in pl_module.generator_ema.state_dict().items()}
+            self.raw = {k: v.clone() for k, v in pl_module.generator.state_dict().items()}
+
+
+def test_the_weight_average_follows_its_decay_and_is_what_gets_exported(dataset, tmp_path):
+    from dataclasses import replace
+
+    from defonet.models.settings import OptimSpec
+    from defonet.training import GeneratorExport
+
+    spec = OptimSpec.from_config(dict(compose("train", ["optim=fast"]).optim))
+    assert spec.ema_decay > 0  # the CPU schedule averages
+    assert spec.ema_decay_at(0) == pytest.approx(0.1)  # the start is not frozen at the init
+    assert spec.ema_decay_at(10_000) == spec.ema_decay
+    assert replace(spec, ema_decay=0.0).ema_decay_at(5) == 0.0
+
+    snapshot = AverageAtBest(lambda trainer: next(c for c in trainer.callbacks
+                                                  if isinstance(c, GeneratorExport)))
+    result = train(tiny_cfg(dataset, tmp_path, "logger=none", "optim.ema_decay=0.9",
+                            "trainer.max_epochs=3", "image_every_n_epochs=0"),
+                   extra_callbacks=[snapshot])
+    exported = load_generator(result.checkpoint_path).generator.state_dict()
+    assert snapshot.averaged is not None
+    for name, value in exported.items():
+        torch.testing.assert_close(value, snapshot.averaged[name])
+    assert any(not torch.equal(snapshot.averaged[k], snapshot.raw[k]) for k in exported)
+
+
+def test_the_weight_average_is_one_lerp_per_generator_step():
+    from defonet.models.icgan import IcGAN
+    from factories import tiny_model_cfg
+
+    cfg = compose("train", ["optim=fast", "optim.ema_decay=0.5"])
+    module = IcGAN(tiny_model_cfg(), dict(cfg.loss), dict(cfg.optim), condition_dim=2)
+    before = [p.clone() for p in module.generator_ema.parameters()]
+    with torch.no_grad():
+        for p in module.generator.parameters():
+            p.add_(1.0)
+    module._update_average()  # first update: decay (1 + 0) / 10 = 0.1
+    for averaged, old in zip(module.generator_ema.parameters(), before):
+        torch.testing.assert_close(averaged, old + 0.9)
+    assert int(module.ema_updates) == 1
+    assert not any(p.requires_grad for p in module.generator_ema.parameters())
+    off = IcGAN(tiny_model_cfg(), dict(cfg.loss), {**dict(cfg.optim), "ema_decay": 0.0},
+                condition_dim=2)
+    assert off.generator_ema is None and off.inference_generator is off.generator
+
+
 def test_dataset_grid_other_than_the_model_is_refused(dataset, tmp_path):
     cfg = tiny_cfg(dataset, tmp_path, "model.resolution=32")
     with pytest.raises(UserError, match="16³ grid but the model is 32³"):

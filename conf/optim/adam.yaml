@@ -8,3 +8,6 @@ beta1: 0.5
 beta2: 0.999
 # null = the critic follows the generator's schedule (the authors' code); a number fixes it.
 critic_lr: null
+# Exponential moving average of the generator's weights (0 = off; not in the paper): validation,
+# the exported generator and the calibration use the average. Horizon ~1/(1 - decay) steps.
+ema_decay: 0.999

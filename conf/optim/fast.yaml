@@ -10,3 +10,8 @@ lr: 1.0e-3
 critic_lr: 1.0e-4
 beta1: 0.5
 beta2: 0.999
+# Exponential moving average of the generator's weights (0 = off; not in the paper): validation,
+# the exported generator and the calibration use the average. A horizon of ~50 steps (about one
+# foam epoch) fits a capped run of a few hundred steps; the foam IcGAN's weights oscillated by
+# 0.6–1.4 voxel of validation error between consecutive epochs without it.
+ema_decay: 0.98

@@ -266,7 +266,7 @@ class GeneratorExport(Callback):
     def _save_generator(self, pl_module: IcGAN) -> None:
         dm = self.datamodule
         save_generator(
-            self.model_dir / GENERATOR_FILE, pl_module.generator,
+            self.model_dir / GENERATOR_FILE, pl_module.inference_generator,
             model_cfg=self.model_cfg, encoder=dm.encoder, grid=dm.grid,
             output_kind=pl_module.output_kind, condition_fields=dm.condition_fields,
             extra={"dataset_hash": self.dataset_hash, "epoch": self.best_epoch,
@@ -341,7 +341,7 @@ class PredictionImages(Callback):
 
         sample = self.datamodule.val_set[0]
         with torch.no_grad():
-            out = pl_module.generator(sample["input"][None].to(pl_module.device),
+            out = pl_module.inference_generator(sample["input"][None].to(pl_module.device),
                                       sample["condition"][None].to(pl_module.device))
         predicted = pl_module.predicted_volume(out)[0].cpu().numpy()
         if pl_module.tsdf_head:

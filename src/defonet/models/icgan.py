@@ -5,6 +5,12 @@ generator update on β L_AE + (1−β) L_gan. With β = 1 (the autoencoder basel
 never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
 epochs, then `lr`, times `lr_gamma` per epoch after that (1 = the paper's constant rate).
 
+With `optim.ema_decay` > 0 (not in the paper) an exponential moving average of the generator's
+weights is kept beside it and is what validation scores, what is exported and what is calibrated:
+the standard remedy for a GAN generator whose weights oscillate from step to step (measured here:
+the foam IcGAN's validation error jumped 0.6 → 1.4 → 0.7 voxel between consecutive epochs, so the
+epoch picked — and the route verdicts — depended on the seed).
+
 Validation reads the maximum deflection (in voxels) off the predicted surface with
 `defonet.geometry.readout` — the TSDF zero crossing when the TSDF head is on (sub-voxel), the
 occupancy centroid otherwise — against the same readout of the target, both relative to the
@@ -13,6 +19,7 @@ undeformed body: `val/deflection_error_vox` is the monitored metric.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 
 import lightning as L
@@ -58,6 +65,11 @@ class IcGAN(L.LightningModule):
         self.truncation = self.generator.spec.truncation_voxels
         self.critic = build_critic(self.model_cfg, condition_dim, in_channels=1 + self.generator.n_heads)
         self.beta = self.loss.beta
+        self.generator_ema = None
+        if self.optim.ema_decay > 0:
+            # A registered submodule, so Lightning checkpoints (and `ckpt_path=last`) carry it.
+            self.generator_ema = copy.deepcopy(self.generator).requires_grad_(False)
+            self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         self.adversarial = self.loss.adversarial
 
     # -- helpers --------------------------------------------------------------------------
@@ -120,6 +132,22 @@ class IcGAN(L.LightningModule):
         for name, value in values.items():
             self.log(f"{prefix}/{name}", value.detach().float(), on_step=False, on_epoch=True,
                      batch_size=batch_size, sync_dist=True)
+
+    @property
+    def inference_generator(self):
+        """The weights that are validated, exported and calibrated: the average when kept."""
+        return self.generator if self.generator_ema is None else self.generator_ema
+
+    @torch.no_grad()
+    def _update_average(self) -> None:
+        if self.generator_ema is None:
+            return
+        decay = self.optim.ema_decay_at(int(self.ema_updates))
+        for averaged, current in zip(self.generator_ema.parameters(), self.generator.parameters()):
+            averaged.lerp_(current, 1.0 - decay)
+        for averaged, current in zip(self.generator_ema.buffers(), self.generator.buffers()):
+            averaged.copy_(current)
+        self.ema_updates += 1
 
     # -- optimisation ---------------------------------------------------------------------
     def configure_optimizers(self):
@@ -184,6 +212,7 @@ class IcGAN(L.LightningModule):
         opt_g.zero_grad()
         self.manual_backward(loss_g)
         opt_g.step()
+        self._update_average()
         if self.adversarial:
             self.critic.requires_grad_(True)
             logs["loss_gan"] = -fake_scores.mean()
@@ -215,7 +244,7 @@ class IcGAN(L.LightningModule):
 
     def validation_step(self, batch, batch_idx):
         x, c = batch["input"], batch["condition"]
-        out = self.generator(x, c)
+        out = self.inference_generator(x, c)
         n = x.shape[0]
         terms = self._ae_terms(out, batch)
         terms["iou"] = iou(self.predicted_occupancy(out), batch["target_binary"]).mean()

@@ -66,6 +66,9 @@ class OptimSpec(FromConfig):
     beta2: float
     #: None = the critic follows the generator's schedule
     critic_lr: float | None
+    #: decay of the generator's exponential moving average (0 = off): validation, the exported
+    #: generator and the calibration use the averaged weights
+    ema_decay: float
 
     def __post_init__(self) -> None:
         for name in ("lr", "lr_initial"):
@@ -77,6 +80,7 @@ class OptimSpec(FromConfig):
         require(0.0 < self.lr_gamma <= 1.0, f"optim.lr_gamma={self.lr_gamma} must lie in (0, 1]")
         if self.critic_lr is not None:
             require(self.critic_lr > 0, f"optim.critic_lr={self.critic_lr} must be > 0")
+        require(0.0 <= self.ema_decay < 1.0, f"optim.ema_decay={self.ema_decay} must lie in [0, 1)")
 
     def generator_lr(self, epoch: int) -> float:
         """The generator's rate in `epoch` (0-based): `lr_initial` for `lr_initial_epochs`
@@ -85,6 +89,12 @@ class OptimSpec(FromConfig):
         if epoch < self.lr_initial_epochs:
             return self.lr_initial
         return self.lr * self.lr_gamma ** (epoch - self.lr_initial_epochs)
+
+    def ema_decay_at(self, updates: int) -> float:
+        """The average's decay after `updates` generator steps: `ema_decay`, held lower at the
+        start ((1 + n) / (10 + n)) so the average is not dominated by the random
+        initialisation in a run of only a few hundred steps."""
+        return min(self.ema_decay, (1.0 + updates) / (10.0 + updates))
 
     def critic_lr_for(self, generator_lr: float) -> float:
         """The critic follows the generator unless `critic_lr` fixes it: a WGAN-GP critic
