@@ -42,6 +42,13 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
+def name_the_output(exc: OSError, path: Path) -> None:
+    """An OSError from inside a library (zipfile, torch.save, a file object's write) often has no
+    file name; give it the output being written, so the one-line error says where."""
+    if exc.filename is None:
+        exc.filename = str(path)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary sibling of `path` to write to (by any library that wants a file name); on a
@@ -55,6 +62,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         yield tmp_path
         os.chmod(tmp_path, _file_mode())
         os.replace(tmp_path, path)
+    except OSError as exc:
+        name_the_output(exc, path)
+        raise
     finally:
         tmp_path.unlink(missing_ok=True)
 
@@ -184,6 +194,12 @@ def staged_folder(out_dir: str | Path, kind: str, setting: str,
     try:
         yield staging
         replace_folder(staging, out_dir)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(staging, ignore_errors=True)
+        if isinstance(exc, OSError):
+            # Name the user's output, not the staging folder that is gone by now.
+            inside = exc.filename and Path(str(exc.filename)).is_relative_to(staging)
+            exc.filename = str(out_dir / Path(str(exc.filename)).relative_to(staging)) if inside \
+                else exc.filename
+            name_the_output(exc, out_dir)
         raise

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
@@ -34,7 +35,7 @@ from defonet.config import flatten, require
 from defonet.data.conditions import KINDS
 from defonet.data.datamodule import DefoDataModule
 from defonet.errors import ConfigError, UserError, one_line
-from defonet.models.checkpoint import save_generator
+from defonet.models.checkpoint import atomic_torch_save, save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import MONITOR, IcGAN
@@ -290,6 +291,18 @@ class GeneratorExport(Callback):
                            json.dumps(report, indent=1, sort_keys=True) + "\n")
 
 
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning checkpoints written like every other output (`outputs.atomic_path`): to a
+    temporary sibling, renamed into place when whole. Lightning's own writer stages the bytes in
+    a temp file elsewhere and then moves it, so a kill during the move, or a full disk, could
+    leave a cut `last.ckpt` where the good one was."""
+
+    def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+        if storage_options is not None:
+            raise TypeError("AtomicCheckpointIO takes no storage_options")
+        atomic_torch_save(checkpoint, path)
+
+
 class EpochProgress(Callback):
     """One line per epoch on stderr (the CPU trainer has no progress bar: a 25-minute run must
     still show where it is): epoch, time, the training loss and the monitored value."""
@@ -426,7 +439,8 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
                  PredictionImages(cfg.image_every_n_epochs, datamodule),
                  *extra_callbacks]
     trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
-                        default_root_dir=str(model_dir), **_trainer_kwargs(cfg))
+                        default_root_dir=str(model_dir), plugins=[AtomicCheckpointIO()],
+                        **_trainer_kwargs(cfg))
 
     run_id = ""
     if logger is not None and trainer.is_global_zero:

@@ -8,6 +8,7 @@ prediction encodes its condition and reads its output exactly as training did.
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,9 +34,13 @@ OUTPUT_KINDS = ("occupancy", "tsdf")
 TSDF_OCCUPIED_BELOW_VOXELS = 0.5
 
 
-def _atomic_torch_save(obj: dict, path: Path) -> None:
-    with outputs.atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+def atomic_torch_save(obj: dict, path: str | Path) -> None:
+    """`torch.save` to a temporary sibling renamed into place (`outputs.atomic_path`). The bytes
+    are built in memory first: torch's zip writer turns a failed write (a full disk) into a
+    RuntimeError about stream positions, a plain write raises the OSError that says so."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    outputs.write_bytes_atomic(path, buffer.getvalue())
 
 
 def _to_plain(value):
@@ -89,7 +94,7 @@ def save_generator(
         "calibration": None if calibration is None else calibration.to_dict(),
     }
     state = {k: v.detach().cpu().clone() for k, v in generator.state_dict().items()}
-    _atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True), "state_dict": state}, path)
+    atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True), "state_dict": state}, path)
     return path
 
 
@@ -269,7 +274,7 @@ def save_calibrated(source: str | Path, out: str | Path, calibration: Calibratio
     other field unchanged); `out` may be `source` itself (rewritten atomically)."""
     payload = _read(Path(source))
     meta = {**payload["meta"], "calibration": calibration.to_dict()}
-    _atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True),
+    atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True),
                         "state_dict": payload["state_dict"]}, Path(out))
     return Path(out)
 
