@@ -11,7 +11,7 @@ export MLFLOW_TRACKING_URI ?= sqlite:///mlflow.db
 export MLFLOW_DISABLE_TELEMETRY ?= true
 export DEFONET_ACCELERATOR ?= cpu
 
-.PHONY: install test lint repro ui clean bench fuzz
+.PHONY: install test lint repro ui clean bench fuzz faults
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,7 +33,7 @@ lint: $(STAMP)
 TEST_WORKERS ?= 2
 test: lint
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-	  $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	  $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=12
 
 repro: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
@@ -44,6 +44,14 @@ ui: $(STAMP)
 # The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 25).
 fuzz: $(STAMP)
 	DEFONET_FUZZ=long $(BIN)/python -m pytest -q -s tests/test_fuzz_inputs.py
+
+# The long kill -9 campaign: 20 seeded kill points each for simulate, import, train and a sweep
+# (make test runs 1 of simulate and of import), two at a time.
+faults: $(STAMP)
+	rm -f reports/kill_campaign.jsonl
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 DEFONET_KILL_CAMPAIGN=long \
+	  DEFONET_KILL_REPORT=$(CURDIR)/reports/kill_campaign.jsonl \
+	  $(BIN)/python -m pytest -q -n 2 --dist load tests/test_reliability_kill_campaign.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -790,6 +790,20 @@ OUTPUT_SAFETY = [
     "tracking or storage URLs are redacted (`user:***@`) in MLflow params, tags and",
     "`train_config.yaml`; MLflow telemetry (`MLFLOW_DISABLE_TELEMETRY`) and DVC analytics",
     "(`.dvc/config`) are off by default.",
+    "",
+    "A full disk is tried for real (`tests/test_reliability_disk_full.py`): simulate, train",
+    "and evaluate rerun over their own output under a file-size limit (`ulimit -f`, which",
+    "makes the largest write fail with `File too large`). Each exits with one line naming the",
+    "output, the previous dataset, checkpoints and report are byte-for-byte intact, and no",
+    "temp file or staging folder is left. Lightning's checkpoints are written the same way",
+    "as every other output (a temporary sibling renamed into place), not by Lightning's own",
+    "writer, which stages in the temp dir and moves the file.",
+    "",
+    "Kills at random moments (`tests/test_reliability_kill_campaign.py`): `make faults`",
+    "kills simulate, import, train and a sweep at 20 seeded random times each and reruns",
+    "them; datasets come out byte-identical to an uninterrupted run, a training resumes to",
+    "its last epoch, a sweep ends with exactly its n_trials, and no MLflow run stays",
+    "RUNNING. `make test` runs one point of simulate and of import.",
 ]
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import numpy as np
 import pytest
 
 from factories import make_dataset, process_train_overrides, subprocess_env
+from process_support import kill_group, start_process
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -27,17 +27,10 @@ PYTHON = sys.executable
 
 # -- processes ---------------------------------------------------------------------------
 def start(argv: list[str], cwd: Path, log: Path) -> subprocess.Popen:
-    handle = log.open("w")
-    return subprocess.Popen(argv, cwd=cwd, env=subprocess_env(), stdout=handle,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    return start_process(argv, cwd, log, env=subprocess_env())
 
 
-def kill9(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: joblib/loky workers included
-    except ProcessLookupError:
-        pass
-    proc.wait(timeout=30)
+kill9 = kill_group
 
 
 def wait_for(condition, proc: subprocess.Popen, log: Path, timeout_s: float, what: str) -> None:
