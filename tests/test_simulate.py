@@ -178,6 +178,22 @@ def test_bad_config_is_one_line_error_naming_the_culprit(override, culprit, tmp_
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("path", ["val_fraction", "truncation_voxels", "samples_per_shard",
+                                  "noise", "camera.width_px", "load.patch_m"])
+def test_a_dataset_key_the_yaml_must_give_is_not_defaulted_in_python(path, tmp_path):
+    # conf/dataset/*.yaml is the one home of these values: without one, simulate names it.
+    cfg = dataset_cfg("tiny")
+    *parents, key = path.split(".")
+    node = cfg
+    for parent in parents:
+        node = node[parent]
+    del node[key]
+    with pytest.raises(ConfigError, match=key) as info:
+        sim.simulate_dataset(cfg, tmp_path / "out", seed=0, progress=False)
+    assert "\n" not in str(info.value)
+    assert not any(tmp_path.iterdir())
+
+
 def test_failure_mid_run_leaves_no_partial_output(tmp_path):
     # A force so large the deformed plank leaves the grid: found after the first samples.
     cfg = dataset_cfg("tiny", "dataset.load.force_n=[100000.0,100000.0]")

@@ -101,14 +101,13 @@ def grid_from_config(cfg: dict) -> GridSpec:
 
 def view_from_config(cfg: dict) -> ViewConfig:
     cam = _get(cfg, "camera")
-    noise = cfg.get("noise") or {}
-    enabled = bool(noise.get("enabled", False))
-    params = {k: v for k, v in noise.items() if k != "enabled"}
+    noise = _get(cfg, "noise")
     try:
+        params = {k: v for k, v in noise.items() if k != "enabled"}
         return ViewConfig(tuple(float(v) for v in cam["offset_m"]),
-                          tuple(float(v) for v in cam.get("target_offset_m", (0.0, 0.0, 0.0))),
-                          int(cam.get("width_px", 320)), int(cam.get("height_px", 240)),
-                          params if enabled else None)
+                          tuple(float(v) for v in cam["target_offset_m"]),
+                          int(cam["width_px"]), int(cam["height_px"]),
+                          params if bool(noise["enabled"]) else None)
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"dataset.camera is malformed: {exc!r}") from None
 
@@ -172,7 +171,7 @@ def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator) -> list[S
     randoms = [_random_case(cfg, rng) for _ in range(n_samples - len(cases))]
     splits = _assign_splits(cfg, randoms, rng)
     labelled = [(case, case["split"]) for case in cases] + list(zip(randoms, splits))
-    prefix = cfg.get("name", "bridge")
+    prefix = _get(cfg, "name")
     specs = [_bridge_spec(cfg, f"{prefix}-{i:05d}", split, case,
                           int(rng.integers(0, 2**31 - 1)))
              for i, (case, split) in enumerate(labelled)]
@@ -219,7 +218,7 @@ def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
     length = float(rng.choice(lengths)) if isinstance(lengths, (list, tuple)) else lengths
     low, high = _range(load, "force_n", "dataset.load")
     force = float(rng.uniform(low, high))
-    position_cfg = load.get("load_position_m", "midspan")
+    position_cfg = _get(load, "load_position_m", "dataset.load")
     if position_cfg == "midspan":
         position = "midspan"
     else:
@@ -230,8 +229,8 @@ def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
 
 
 def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> list[str]:
-    val_fraction = float(cfg.get("val_fraction", 0.15))
-    test_fraction = float(cfg.get("test_fraction", 0.15))
+    val_fraction = float(_get(cfg, "val_fraction"))
+    test_fraction = float(_get(cfg, "test_fraction"))
     if not (0 <= val_fraction < 1 and 0 <= test_fraction < 1 and val_fraction + test_fraction < 1):
         raise ConfigError(
             f"dataset.val_fraction={val_fraction} and test_fraction={test_fraction} must be in "
@@ -256,7 +255,7 @@ def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> li
 
 def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) -> SampleSpec:
     body = cfg["body"]
-    load = cfg.get("load") or {}
+    load = _get(cfg, "load")
     material = case["material"]
     payload = case.get("payload_kg")
     # Optional mesh settings (BridgeScene: elements_along/across/through).
@@ -266,7 +265,7 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
     force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
     position = length / 2 if case["position"] == "midspan" else float(case["position"])
     scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
-                        load_patch_m=tuple(load.get("patch_m", (0.04, 0.23))), **mesh)
+                        load_patch_m=tuple(_get(load, "patch_m", "dataset.load")), **mesh)
     if payload is None:
         # Random samples: the payload a Turtlebot 2 would need for this force (robot-equivalent).
         payload = force / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
@@ -464,10 +463,11 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
         raise ConfigError("n_jobs must be non-zero (-1 = all cores)")
     grid = grid_from_config(cfg)
     view = view_from_config(cfg)
-    truncation = float(cfg.get("truncation_voxels", 3.0))
+    truncation = float(_get(cfg, "truncation_voxels"))
     if not truncation > 0:
         raise ConfigError(f"dataset.truncation_voxels must be positive, got {truncation!r}")
-    record_timings = bool(cfg.get("record_timings", True))
+    record_timings = bool(_get(cfg, "record_timings"))
+    samples_per_shard = int(_get(cfg, "samples_per_shard"))
     paths = plan_paths(cfg, int(seed))
     check_fits_grid([spec for path in paths for spec in path], grid)
     fields = condition_fields(cfg)
@@ -476,7 +476,7 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
     samples = _run_parallel(paths, grid, view, truncation, record_timings, int(n_jobs), progress)
     path = write_dataset(out_dir, summary.watch(samples), grid, fields,
                          provenance=_provenance(cfg, seed, record_timings),
-                         samples_per_shard=int(cfg.get("samples_per_shard", 64)),
+                         samples_per_shard=samples_per_shard,
                          overwrite=overwrite)
     report = summary.report(time.perf_counter() - start, n_jobs)
     for line in report.splitlines():
@@ -586,14 +586,16 @@ def simulate_from_config(cfg) -> Path:
     """Entry point behind `src/simulate.py`: the composed `conf/simulate.yaml`."""
     plain = _plain(cfg)
     dataset_cfg = dict(_get(plain, "dataset", "simulate"))
-    if plain.get("n_samples") is not None:
+    if _get(plain, "n_samples", "simulate") is not None:
         dataset_cfg["n_samples"] = int(plain["n_samples"])
-    out = plain.get("out") or f"data/{dataset_cfg.get('name', 'dataset')}"
+    out = _get(plain, "out", "simulate")
+    if not out:
+        raise ConfigError("out is empty: name the dataset folder to write (out=data/datasets/x)")
     from joblib import parallel_config
 
     # A cluster runs the FEM through joblib's own backends (dask, ray) registered by those
     # packages; nothing here schedules work itself.
-    backend = plain.get("joblib_backend")
+    backend = _get(plain, "joblib_backend", "simulate")
     if backend:
         from joblib.parallel import BACKENDS
 
@@ -601,10 +603,10 @@ def simulate_from_config(cfg) -> Path:
             raise ConfigError(f"joblib_backend={backend!r} is not registered (known: "
                               f"{', '.join(sorted(BACKENDS))}; dask/ray need their package)")
     with parallel_config(backend=backend) if backend else _no_context():
-        return simulate_dataset(dataset_cfg, out, int(plain.get("seed", 0)),
-                                n_jobs=int(plain.get("n_jobs", 1)),
-                                overwrite=bool(plain.get("overwrite", False)),
-                                progress=bool(plain.get("progress", True)))
+        return simulate_dataset(dataset_cfg, out, int(_get(plain, "seed", "simulate")),
+                                n_jobs=int(_get(plain, "n_jobs", "simulate")),
+                                overwrite=bool(_get(plain, "overwrite", "simulate")),
+                                progress=bool(_get(plain, "progress", "simulate")))
 
 
 def _no_context():
