@@ -1,10 +1,10 @@
 # @package _global_
 # Paper scenario: foam. python src/train.py +experiment=foam
 # CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a
-# 4.5-minute wall-clock cap (the other experiments: 3.5). The foam IcGAN's validation error breaks
+# 5-minute wall-clock cap, like the other experiments. The foam IcGAN's validation error breaks
 # through only after 5–7 epochs of ~30 s on a 2-core Xeon without AMX (it learns the dent before
-# the far field), so a minute more keeps the break-through inside the cap. The cap usually
-# ends the run before max_epochs, and a capped run is not bit-reproducible (its log says so).
+# the far field); the cap leaves it ~4 epochs after that. The cap usually ends the run before
+# max_epochs, and a capped run is not bit-reproducible (its log says so).
 defaults:
   - override /optim: fast
 
@@ -19,4 +19,4 @@ loss:
   tsdf_change_weight: 200
 trainer:
   max_epochs: 12
-  max_time: "00:00:04:30"
+  max_time: "00:00:05:00"
