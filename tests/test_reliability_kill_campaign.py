@@ -139,35 +139,53 @@ def test_a_dataset_writer_killed_anywhere_reruns_to_the_same_bytes(command, tmp_
     report(command, outcomes)
 
 
-# -- train ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("point", range(SLOW_POINTS))
-def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factory):
-    from mlflow.tracking import MlflowClient
-
-    from defonet.models.checkpoint import load_generator
-
-    base = tmp_path_factory.getbasetemp() / "train-campaign"
+# -- train and sweep: one tiny dataset and one timed reference run per worker ------------------
+def campaign(tmp_path_factory, command: str) -> tuple[Path, Path]:
+    """This worker's folder for `command`'s points, with the tiny dataset they train on."""
+    base = tmp_path_factory.getbasetemp() / f"{command}-campaign"
     dataset = base / "data"
     if not dataset.exists():
         make_dataset(dataset, n_train=8, n_val=4)
-    overrides = ["trainer.max_epochs=4"]
+    return base, dataset
+
+
+def kill_time(base: Path, command: str, point: int, reference_argv) -> float:
+    """Point `point`'s kill time, drawn over a reference run's duration (timed once)."""
     timing = base / "reference_s.json"
     if not timing.exists():
         reference = base / "reference"
-        seconds = run_to_end([PYTHON, str(ROOT / "src" / "train.py"),
-                              *process_train_overrides(dataset, reference, *overrides)], base)
-        timing.write_text(json.dumps(seconds))
-    after_s = kill_times("train", json.loads(timing.read_text()), SLOW_POINTS)[point]
+        reference.mkdir(parents=True)
+        timing.write_text(json.dumps(run_to_end(reference_argv(reference), reference)))
+    return kill_times(command, json.loads(timing.read_text()), SLOW_POINTS)[point]
 
+
+def assert_no_run_left_running(tracking_db: Path) -> None:
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tracking_db}")
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert all(r.info.status != "RUNNING" for r in runs), \
+        [(r.info.run_id, r.info.status) for r in runs]
+
+
+@pytest.mark.parametrize("point", range(SLOW_POINTS))
+def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factory):
+    from defonet.models.checkpoint import load_generator
+
+    base, dataset = campaign(tmp_path_factory, "train")
+
+    def argv(work: Path) -> list[str]:
+        return [PYTHON, str(ROOT / "src" / "train.py"),
+                *process_train_overrides(dataset, work, "trainer.max_epochs=4")]
+
+    after_s = kill_time(base, "train", point, argv)
     work = base / f"point-{point}"
     work.mkdir()
-    argv = [PYTHON, str(ROOT / "src" / "train.py"), *process_train_overrides(dataset, work,
-                                                                              *overrides)]
-    was_running = kill_at(argv, work, after_s)
+    was_running = kill_at(argv(work), work, after_s)
     model_dir = work / "model"
     rerun = ["ckpt_path=last"] if (model_dir / "lightning" / "last.ckpt").is_file() else \
         ["overwrite=true"]
-    run_to_end([*argv, *rerun], work)
+    run_to_end([*argv(work), *rerun], work)
     report("train", [rerun[0] if was_running else "finished first"])
 
     metrics = json.loads((model_dir / "train_metrics.json").read_text())
@@ -175,23 +193,16 @@ def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factor
     load_generator(model_dir / "generator.pt")
     temps = [p.name for p in model_dir.rglob("*") if p.name.endswith(".tmp")]
     assert temps == [], temps
-    client = MlflowClient(f"sqlite:///{work / 'mlflow.db'}")
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    assert runs and all(r.info.status != "RUNNING" for r in runs), \
-        [(r.info.run_id, r.info.status) for r in runs]
+    assert_no_run_left_running(work / "mlflow.db")
 
 
 # -- sweep ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("point", range(SLOW_POINTS))
 def test_a_sweep_killed_anywhere_finishes_with_exactly_n_trials(point, tmp_path_factory):
     import optuna
-    from mlflow.tracking import MlflowClient
     from optuna.trial import TrialState
 
-    base = tmp_path_factory.getbasetemp() / "sweep-campaign"
-    dataset = base / "data"
-    if not dataset.exists():
-        make_dataset(dataset, n_train=8, n_val=4)
+    base, dataset = campaign(tmp_path_factory, "sweep")
 
     def argv(work: Path) -> list[str]:
         train = [o for o in process_train_overrides(dataset, work, "trainer.max_epochs=1")[1:]
@@ -204,13 +215,7 @@ def test_a_sweep_killed_anywhere_finishes_with_exactly_n_trials(point, tmp_path_
                 "sweep.heartbeat_interval_s=5", "sweep.grace_period_s=10",
                 f"sweep.train_overrides=[{items}]"]
 
-    timing = base / "reference_s.json"
-    if not timing.exists():
-        reference = base / "reference"
-        reference.mkdir(parents=True)
-        timing.write_text(json.dumps(run_to_end(argv(reference), reference)))
-    after_s = kill_times("sweep", json.loads(timing.read_text()), SLOW_POINTS)[point]
-
+    after_s = kill_time(base, "sweep", point, argv)
     work = base / f"point-{point}"
     work.mkdir()
     was_running = kill_at(argv(work), work, after_s)
@@ -225,7 +230,4 @@ def test_a_sweep_killed_anywhere_finishes_with_exactly_n_trials(point, tmp_path_
     assert not [t for t in trials if t.state == TrialState.RUNNING]
     # No trial ran twice: each finished trial has an MLflow child run of its own.
     assert len({t.user_attrs.get("mlflow_run_id") for t in finished}) == len(finished)
-    client = MlflowClient(f"sqlite:///{work / 'mlflow.db'}")
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    assert all(r.info.status != "RUNNING" for r in runs), \
-        [(r.info.run_id, r.info.status) for r in runs]
+    assert_no_run_left_running(work / "mlflow.db")
