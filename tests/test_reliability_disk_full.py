@@ -1,6 +1,6 @@
-"""Disk full during every writer: simulate (a dataset), train (checkpoints and the exported
-generator) and evaluate (a report folder) rerun over their own earlier output under a file-size
-limit — RLIMIT_FSIZE, what `ulimit -f` sets. CPython ignores SIGXFSZ, so a write past the limit
+"""Disk full during every writer: simulate and import (a dataset), train (checkpoints and the
+exported generator), evaluate (a report folder) and predict (its JSON and mesh) rerun over their
+own earlier output under a file-size limit — RLIMIT_FSIZE, what `ulimit -f` sets. CPython ignores SIGXFSZ, so a write past the limit
 raises EFBIG ("File too large") in the writer, as a full disk raises ENOSPC.
 
 Each must exit non-zero with one line naming the problem (no traceback), leave its previous
@@ -119,3 +119,41 @@ def test_evaluate_over_its_report_on_a_full_disk_keeps_the_old_report(work):
     assert_failed_in_one_line(result, out)
     assert tree(out) == before
     assert siblings(out) == ["report"]
+
+
+def test_predict_over_its_files_on_a_full_disk_keeps_the_old_files(tmp_path):
+    from predictor_support import roi_flat, tiny_checkpoint, write_view
+
+    png, camera = write_view(tmp_path)
+    argv = [PYTHON, "-m", "defonet.cli", "predict", "--checkpoint",
+            str(tiny_checkpoint(tmp_path / "generator.pt")), "--depth", str(png), "--camera",
+            str(camera), "--material", "plywood", "--payload-kg", "5", "--load-position-m", "0.3",
+            "--roi", *map(str, roi_flat()), "--json", str(tmp_path / "out" / "result.json"),
+            "--mesh", str(tmp_path / "out" / "surface.ply")]
+    first = run(argv, tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    out = tmp_path / "out"
+    before = tree(out)
+    result = run(argv, tmp_path, half_the_largest_file(out))
+    assert_failed_in_one_line(result, out)
+    assert tree(out) == before  # no temp sibling either
+
+
+def test_import_over_its_dataset_on_a_full_disk_keeps_the_old_dataset(tmp_path):
+    from test_import_comsol import plank, write_csv, write_export
+
+    export = write_export(tmp_path / "sweep.txt", [plank(0)] + [plank(1 + k % 3) for k in range(6)])
+    conditions = write_csv(tmp_path / "sweep.csv", [
+        {"name": f"f{k}", "split": ("train", "val", "test")[k % 3], "force_n": 10.0 * (k + 1),
+         "material": "plywood"} for k in range(6)])
+    out = tmp_path / "ds"
+    argv = entry("import_dataset.py", "source=comsol", f"path={export}",
+                 f"source.conditions={conditions}", "source.expect_resolution=null",
+                 "source.undeformed_column=0", f"out={out}", "overwrite=true")
+    first = run(argv, tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = tree(out)
+    result = run(argv, tmp_path, half_the_largest_file(out))
+    assert_failed_in_one_line(result, out)
+    assert tree(out) == before
+    assert siblings(out) == ["ds"]
