@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from defonet.errors import one_line
+from defonet.tracking.stores import mlflow_client
 
 #: Where training keeps its MLflow run id in the model dir (defonet.training.RUN_ID_FILE; not
 #: imported, so evaluation does not pull in Lightning). tests/test_train.py holds them together.
@@ -42,9 +43,7 @@ def mlflow_history(run_id: str | None, tracking_uri: str) -> dict[str, list[tupl
     if not run_id:
         return {}
     try:
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(tracking_uri=tracking_uri)
+        client = mlflow_client(tracking_uri)
         names = [n for n in client.get_run(run_id).data.metrics if not n.startswith("eval/")]
         return {name: [(float(m.step), float(m.value))
                        for m in client.get_metric_history(run_id, name)] for name in names}
@@ -71,9 +70,7 @@ def log_to_mlflow(out_dir: Path, metrics_json: dict, run_id: str | None,
     if not run_id:
         return "skipped: no MLflow run id in the checkpoint or train_metrics.json"
     try:
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(tracking_uri=tracking_uri)
+        client = mlflow_client(tracking_uri)
         client.get_run(run_id)
         from mlflow.entities import Metric
 

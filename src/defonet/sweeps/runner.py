@@ -34,6 +34,7 @@ from defonet.errors import ConfigError, UserError, one_line
 from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
 from defonet.tracking import pid_alive, redact_credentials, run_exists, worker_identity
 from defonet.tracking import studies as tracking
+from defonet.tracking.stores import create_whole
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +146,7 @@ def make_storage(spec: SweepSpec, attempts: int = 5):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ExperimentalWarning)
+                create_whole(spec.storage, _build_optuna_store)  # a new sqlite file, whole
                 return RDBStorage(
                     spec.storage, engine_kwargs=engine_kwargs,
                     heartbeat_interval=spec.heartbeat_interval_s,
@@ -161,6 +163,12 @@ def make_storage(spec: SweepSpec, attempts: int = 5):
                 f"sweep.storage={redact_credentials(spec.storage)!r}: {one_line(exc)[:300]}"
             ) from None
     raise AssertionError("unreachable")
+
+
+def _build_optuna_store(uri: str) -> None:
+    from optuna.storages import RDBStorage
+
+    RDBStorage(uri).engine.dispose()  # the schema is made here; close the file before linking
 
 
 def _retry_callback(max_retry: int | None):

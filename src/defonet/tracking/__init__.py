@@ -10,7 +10,6 @@ explicitly to Lightning's `MLFlowLogger`, never left to a process-wide default.
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 from collections.abc import Mapping
@@ -18,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from defonet.tracking.processes import HOST_TAG, PID_TAG, pid_alive, worker_identity  # noqa: F401
+from defonet.tracking.stores import ensure_mlflow_store, mlflow_client
+
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_ARTIFACT_ROOT = "mlartifacts"
 PARENT_RUN_TAG = "mlflow.parentRunId"
-#: Tags naming the process that owns a run, so a run left RUNNING by a killed process can be
-#: told from one that is still going (`close_dead_runs`).
-HOST_TAG, PID_TAG = "worker_host", "worker_pid"
 #: MLflow refuses param values longer than this.
 MAX_PARAM_CHARS = 6000
 
@@ -89,22 +88,6 @@ def run_tags(dataset_hash: str, scenario: str, parent_run_id: str | None = None,
     return tags
 
 
-def worker_identity() -> dict:
-    """This process: its host name and pid."""
-    return {HOST_TAG: os.uname().nodename, PID_TAG: os.getpid()}
-
-
-def pid_alive(pid: int) -> bool:
-    """Whether a process with this pid exists on this host (one of another user counts)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = None) -> list[str]:
     """End as KILLED every RUNNING run of the experiment whose owning process, on this host,
     is gone (a kill -9, an out-of-memory kill, a closed laptop lid); returns their ids.
@@ -112,9 +95,7 @@ def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = 
     Runs of other hosts are left alone (their processes cannot be checked from here), and so
     is `keep` (a run about to be resumed). A pid reused by a new process keeps its old run
     RUNNING: the check errs on the side of leaving a run open."""
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = mlflow_client(tracking_uri)
     experiment = client.get_experiment_by_name(experiment_name)
     if experiment is None:
         return []
@@ -141,6 +122,7 @@ def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str 
                 tags: Mapping[str, str], run_name: str | None = None, run_id: str | None = None):
     from lightning.pytorch.loggers import MLFlowLogger
 
+    ensure_mlflow_store(tracking_uri)
     return MLFlowLogger(
         experiment_name=experiment_name,
         run_name=run_name,
@@ -168,9 +150,7 @@ def run_exists(client_or_uri, run_id: str | None) -> bool:
         return False
     client = client_or_uri
     if isinstance(client_or_uri, str):
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(tracking_uri=client_or_uri)
+        client = mlflow_client(client_or_uri)
     try:
         client.get_run(run_id)
     except Exception:  # unknown run, other store

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.errors import UserError, one_line
+from defonet.tracking.stores import mlflow_client, sqlite_file
 
 #: The artifact path of the MLflow model inside its run.
 MODEL_ARTIFACT = "generator_model"
@@ -85,15 +86,14 @@ def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experimen
     `defonet-<experiment>` and move the `best` alias to it if its `monitor` value beats the
     current best's (`mode` min or max)."""
     import mlflow
-    from mlflow.tracking import MlflowClient
 
     from defonet import __version__
     from defonet.models.checkpoint import load_generator
 
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     loaded = load_generator(checkpoint)
+    client = mlflow_client(tracking_uri)
     mlflow.set_tracking_uri(tracking_uri)
-    client = MlflowClient(tracking_uri)
     name = registered_name(experiment)
     with mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
@@ -129,11 +129,10 @@ def _is_better(client, name: str, value: float, mode: str) -> bool:
 
 def _require_existing_store(uri: str, store: str) -> None:
     """Reading a model must not create a store: MLflow makes an empty sqlite file on first use."""
-    if store.startswith("sqlite:///"):
-        database = store[len("sqlite:///"):]
-        if database not in ("", ":memory:") and not Path(database).is_file():
-            raise UserError(f"model {uri}: no MLflow store at {store} "
-                            "(set MLFLOW_TRACKING_URI to the store that holds it)")
+    database = sqlite_file(store)
+    if database is not None and not database.is_file():
+        raise UserError(f"model {uri}: no MLflow store at {store} "
+                        "(set MLFLOW_TRACKING_URI to the store that holds it)")
 
 
 def checkpoint_from_uri(uri: str, tracking_uri: str | None, folder: Path) -> Path:

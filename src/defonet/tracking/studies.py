@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from urllib.parse import unquote
 
 from defonet.errors import one_line
 from defonet.tracking import PARENT_RUN_TAG
+from defonet.tracking.stores import mlflow_client, sqlite_file
 
 ROLE_TAG = "defonet.role"
 STUDY_TAG = "optuna.study_name"
@@ -28,17 +28,12 @@ RUN_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "KILLED", "FAIL": "FAILED"}
 
 def artifact_root_for(tracking_uri: str) -> str | None:
     """Artifacts beside a sqlite store (`<db folder>/mlartifacts`), as docs/architecture.md asks."""
-    if not tracking_uri.startswith("sqlite:///") or ":memory:" in tracking_uri:
-        return None
-    # sqlite:///rel.db is relative to the working directory, sqlite:////abs.db absolute.
-    db_path = Path(unquote(tracking_uri[len("sqlite:///"):].split("?")[0]))
-    return (db_path.resolve().parent / "mlartifacts").as_uri()
+    db_path = sqlite_file(tracking_uri)
+    return None if db_path is None else (db_path.resolve().parent / "mlartifacts").as_uri()
 
 
 def client_for(tracking_uri: str):
-    from mlflow.tracking import MlflowClient
-
-    return MlflowClient(tracking_uri=tracking_uri)
+    return mlflow_client(tracking_uri)
 
 
 def experiment_id_for(client, name: str, tracking_uri: str) -> str:
