@@ -220,6 +220,44 @@ def test_the_weight_average_is_one_lerp_per_generator_step():
     assert off.generator_ema is None and off.inference_generator is off.generator
 
 
+def test_the_lazy_gradient_penalty_comes_every_nth_update_n_times_as_heavy():
+    """`loss.gp_every=3`: updates 0 and 3 of six carry the penalty, and on update 0 its term in
+    the critic loss is 3× that of an every-update critic with the same weights and draws."""
+    from defonet.models.icgan import IcGAN
+    from factories import tiny_model_cfg
+
+    cfg = compose("train", ["optim=fast", "loss=icgan"])
+    r = tiny_model_cfg()["resolution"]
+    generator = torch.Generator().manual_seed(0)
+    batch = {"input": (torch.rand(2, r, r, r, generator=generator) > 0.5).float(),
+             "condition": torch.rand(2, 2, generator=generator),
+             "target_fraction": torch.rand(2, r, r, r, generator=generator),
+             "target_tsdf": torch.rand(2, r, r, r, generator=generator) - 0.5}
+
+    def critic_updates(gp_every: int, n: int) -> list[dict]:
+        torch.manual_seed(1)
+        module = IcGAN(tiny_model_cfg(), {**dict(cfg.loss), "gp_every": gp_every},
+                       dict(cfg.optim), condition_dim=2)
+        module.manual_backward = lambda loss: loss.backward()  # no Trainer here
+        opt = torch.optim.SGD(module.critic.parameters(), lr=0.0)  # weights stay: same scores
+        fake = module._fake_channels(module.generator(batch["input"], batch["condition"]))
+        torch.manual_seed(2)  # the penalty's interpolation draws
+        logs = [module._critic_step(batch, opt, fake.detach()) for _ in range(n)]
+        assert int(module.critic_updates) == n and "critic_updates" in module.state_dict()
+        return logs
+
+    lazy, eager = critic_updates(3, 6), critic_updates(1, 1)
+    assert [("gp" in log) for log in lazy] == [True, False, False, True, False, False]
+
+    def penalty(log: dict) -> float:
+        return float((log["loss_d"] + log["wasserstein"]).detach())  # loss_d = -W (+ penalty)
+
+    assert penalty(lazy[1]) == pytest.approx(0.0, abs=1e-6)
+    assert penalty(eager[0]) > 0
+    assert penalty(lazy[0]) == pytest.approx(3 * penalty(eager[0]), rel=1e-5)
+    assert float(lazy[0]["gp"]) == pytest.approx(float(eager[0]["gp"]), rel=1e-5)
+
+
 def test_dataset_grid_other_than_the_model_is_refused(dataset, tmp_path):
     cfg = tiny_cfg(dataset, tmp_path, "model.resolution=32")
     with pytest.raises(UserError, match="16³ grid but the model is 32³"):

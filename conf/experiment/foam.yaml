@@ -1,9 +1,9 @@
 # @package _global_
 # Paper scenario: foam. python src/train.py +experiment=foam
 # CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a
-# 5-minute wall-clock cap, like the other experiments. The foam IcGAN's validation error breaks
-# through only after 5–7 epochs of ~30 s on a 2-core Xeon without AMX (it learns the dent before
-# the far field); the cap leaves it ~4 epochs after that. The cap usually ends the run before
+# 3.5-minute wall-clock cap (2.5 for the other scenarios: the route depends on this one). The
+# foam IcGAN's validation error breaks through only after 5–7 epochs of ~20 s on a 2-core Xeon
+# without AMX (it learns the dent before the far field); the cap leaves it ~4 epochs after that. The cap usually ends the run before
 # max_epochs, and a capped run is not bit-reproducible (its log says so).
 defaults:
   - override /optim: fast
@@ -19,4 +19,4 @@ loss:
   tsdf_change_weight: 200
 trainer:
   max_epochs: 12
-  max_time: "00:00:05:00"
+  max_time: "00:00:03:30"

@@ -16,6 +16,9 @@ tsdf_change_weight: 1.0
 # WGAN-GP weight and how real/fake are mixed: one weight per sample or per voxel (authors).
 gp_lambda: 10.0
 gp_interpolation: sample
+# Compute the penalty on every n-th critic update only, n times as heavy ("lazy regularisation",
+# as StyleGAN2 does for its R1 penalty); 1 = every update, as the paper and the authors' code.
+gp_every: 1
 critic_steps: 1
 # Divide the generator's adversarial term by sqrt(#output values), so beta balances the two
 # terms the same way at every resolution (see models.icgan); false = the raw WGAN term.

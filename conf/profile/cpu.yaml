@@ -13,5 +13,12 @@ defaults:
 data:
   batch_size: 2
 
+# The gradient penalty on every 4th critic update, 4× as heavy: its double backward was ~60 % of
+# a critic update, and a capped CPU run is short of steps. Measured on 2 Xeon cores: foam IcGAN
+# epochs 31 → 20 s; in a 3.5-minute training it reached test error 0.42 voxel with 4/4 verdicts
+# and both routes, against 0.46 for every-update penalties in 5 minutes.
+loss:
+  gp_every: 4
+
 # Stated in evaluation reports and logged with the run's parameters.
 profile_name: cpu

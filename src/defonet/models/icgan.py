@@ -1,8 +1,8 @@
 """The IcGAN as a LightningModule with manual optimisation (paper §III, docs/architecture.md).
 
-Per training step: `critic_steps` critic updates (Wasserstein loss + gradient penalty), then one
-generator update on β L_AE + (1−β) L_gan. With β = 1 (the autoencoder baseline) the critic is
-never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
+Per training step: `critic_steps` critic updates (Wasserstein loss, and on every `gp_every`-th
+update the gradient penalty), then one generator update on β L_AE + (1−β) L_gan. With β = 1 (the
+autoencoder baseline) the critic is never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
 epochs, then `lr`, times `lr_gamma` per epoch after that (1 = the paper's constant rate).
 
 With `optim.ema_decay` > 0 (not in the paper) an exponential moving average of the generator's
@@ -71,6 +71,9 @@ class IcGAN(L.LightningModule):
             self.generator_ema = copy.deepcopy(self.generator).requires_grad_(False)
             self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         self.adversarial = self.loss.adversarial
+        # Counts critic updates, for the lazy gradient penalty (`loss.gp_every`); a buffer so a
+        # resumed run penalises on the same updates as an uninterrupted one.
+        self.register_buffer("critic_updates", torch.zeros((), dtype=torch.long))
 
     # -- helpers --------------------------------------------------------------------------
     @property
@@ -177,16 +180,23 @@ class IcGAN(L.LightningModule):
         real = self._real_channels(batch)
         d_real = self._score(x, real, c)
         d_fake = self._score(x, fake, c)
-        gp, grad_norm = gradient_penalty(
-            lambda output: self._score(x, output, c), real, fake,
-            self.loss.gp_lambda, self.loss.gp_interpolation,
-        )
-        loss_d = critic_loss(d_real, d_fake) + gp
+        loss_d = critic_loss(d_real, d_fake)
+        logs = {"wasserstein": (d_real - d_fake).mean()}
+        # Lazy regularisation: the penalty (its double backward is ~60 % of a critic update on
+        # CPU) every `gp_every`-th update, weighted `gp_every` × so its average pull is the same.
+        every = self.loss.gp_every
+        if int(self.critic_updates) % every == 0:
+            gp, logs["gp_grad_norm"] = gradient_penalty(
+                lambda output: self._score(x, output, c), real, fake,
+                self.loss.gp_lambda * every, self.loss.gp_interpolation,
+            )
+            loss_d = loss_d + gp
+            logs["gp"] = gp / every
         opt_d.zero_grad()
         self.manual_backward(loss_d)
         opt_d.step()
-        return {"loss_d": loss_d, "gp": gp, "gp_grad_norm": grad_norm,
-                "wasserstein": (d_real - d_fake).mean()}
+        self.critic_updates += 1
+        return {"loss_d": loss_d, **logs}
 
     def training_step(self, batch, batch_idx):
         opt_g, opt_d = self.optimizers()

@@ -30,6 +30,8 @@ class LossSpec(FromConfig):
     tsdf_change_weight: float
     gp_lambda: float
     gp_interpolation: str
+    #: the gradient penalty is computed every `gp_every`-th critic update, `gp_every` × as heavy
+    gp_every: int
     critic_steps: int
     gan_normalise: bool
 
@@ -43,6 +45,7 @@ class LossSpec(FromConfig):
             value = getattr(self, name)
             require(value > 0, f"loss.{name}={value} must be > 0")
         require(self.critic_steps >= 1, f"loss.critic_steps={self.critic_steps} must be >= 1")
+        require(self.gp_every >= 1, f"loss.gp_every={self.gp_every} must be >= 1")
         require(self.gp_interpolation in INTERPOLATION,
                 f"loss.gp_interpolation={self.gp_interpolation!r} is not one of "
                 f"{list(INTERPOLATION)}")
