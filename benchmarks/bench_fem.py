@@ -11,7 +11,8 @@ and CPU seconds are reported: on a shared machine CPU seconds are the fairer fig
 bridges against Euler–Bernoulli (full-width strip load), the landed linear foam patch model
 against Steinbrenner's layered Boussinesq estimate. The foam dataset's rigid-wheel hyperfoam
 contact is timed per converged load step of one load path (payloads 0–5 kg, six steps), which
-is what a foam dataset pays per sample besides voxelising.
+is what a foam dataset pays per sample besides voxelising; and the whole foam `simulate` stage
+is run as the pipeline runs it (params.yaml's sample count and n_jobs).
 """
 
 from __future__ import annotations
@@ -110,6 +111,28 @@ def wheel_path_timing() -> list[dict]:
     return rows
 
 
+def simulate_stage(dataset: str) -> dict:
+    """The pipeline's `simulate@<dataset>` stage as `dvc repro` runs it (params.yaml's sample
+    count and FEM processes), into a temporary folder: wall seconds for the whole stage."""
+    import subprocess
+    import tempfile
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    params = yaml.safe_load((root / "params.yaml").read_text())
+    n_samples, n_jobs = params["datasets"][dataset]["n_samples"], params["n_jobs"]
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        subprocess.run([sys.executable, str(root / "src" / "simulate.py"), f"dataset={dataset}",
+                        f"out={folder}/{dataset}", f"seed={params['seed']}", f"n_jobs={n_jobs}",
+                        f"n_samples={n_samples}", "progress=false"], check=True, cwd=root,
+                       stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - started
+    return {"dataset": dataset, "n_samples": n_samples, "n_jobs": n_jobs, "stage_s": wall,
+            "per_sample_s": wall / n_samples}
+
+
 def foam_accuracy() -> list[dict]:
     rows = []
     for wheel in ("castor", "side"):
@@ -151,6 +174,7 @@ def main() -> int:
                                                           0.2), max(1, args.reps // 2)),
         ]
         beams, foams, paths = beam_accuracy(), foam_accuracy(), wheel_path_timing()
+    stage = simulate_stage("foam")  # its own processes, n_jobs of them
     from defonet import hardware
 
     print(f"CPU: {hardware.describe_cpu()}\n")
@@ -177,6 +201,9 @@ def main() -> int:
         print(f"| {r['wheel']} wheel | {r['unknowns']} | {r['steps']} | {r['path_s']:.2f} "
               f"({r['path_cpu_s']:.2f}) | {r['step_s']:.2f} | {r['newton_per_step']:.1f} | "
               f"{', '.join(f'{v:.2f}' for v in r['sinks_cm'])} |")
+    print(f"\nfoam simulate stage (params.yaml: {stage['n_samples']} samples, n_jobs="
+          f"{stage['n_jobs']}): {stage['stage_s']:.1f} s, {stage['per_sample_s']:.2f} s per "
+          "sample, start-up included")
     print("\n| linear patch model (landed; soft PU, 8 cm) | FEM mm | layered Boussinesq mm | error % |")
     print("|---|---|---|---|")
     for r in foams:
@@ -184,7 +211,7 @@ def main() -> int:
               f"{r['error_pct']:+.2f} |")
     if args.json:
         args.json.write_text(json.dumps({"samples": samples, "beam": beams, "foam": foams,
-                                         "wheel_paths": paths},
+                                         "wheel_paths": paths, "foam_stage": stage},
                                         indent=1))
     return 0
 

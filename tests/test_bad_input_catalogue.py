@@ -119,6 +119,8 @@ CASES: list[Case] = [
     Case("beta below 0", "config", "train", override(TRAIN_OK, "loss.beta=-0.1"), r"loss\.beta"),
     Case("negative gradient-penalty lambda", "config", "train",
          override(TRAIN_OK, "loss.gp_lambda=-1"), r"loss\.gp_lambda"),
+    Case("gradient penalty every 0th critic update", "config", "train",
+         override(TRAIN_OK, "loss.gp_every=0"), r"loss\.gp_every"),
     Case("alpha not a number", "config", "train", override(TRAIN_OK, "loss.alpha=high"),
          r"loss\.alpha"),
     Case("max_epochs not an integer", "config", "train",
