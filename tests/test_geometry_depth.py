@@ -9,18 +9,9 @@ import pytest
 import trimesh
 from PIL import Image
 
+import defonet.geometry.depth as depth_io
 from defonet.errors import ConfigError, UserError
 from defonet.geometry.camera import PinholeCamera
-from defonet.geometry.depth import (
-    KinectNoise,
-    backproject,
-    depth_to_occupancy,
-    load_depth_image,
-    partial_view_occupancy,
-    points_to_occupancy,
-    render_depth,
-    save_depth_png,
-)
 from defonet.geometry.grid import GridSpec
 from defonet.geometry.voxelize import voxelize_mesh
 
@@ -80,14 +71,14 @@ def test_resized_camera_scales_pixel_coordinates():
 
 def test_top_down_depth_of_a_plane_is_the_camera_height():
     cam = PinholeCamera.kinect((0.3, 0.0, 0.8), (0.3, 0.0, 0.0), up=(1.0, 0.0, 0.0))
-    depth = render_depth(plank(), cam.resized(80, 60))
+    depth = depth_io.render_depth(plank(), cam.resized(80, 60))
     assert np.isfinite(depth).mean() > 0.05
     assert np.allclose(depth[np.isfinite(depth)], 0.8, atol=1e-6)
 
 
 def test_backprojected_points_lie_on_the_visible_faces():
     cam = side_camera()
-    points = backproject(render_depth(plank(), cam), cam)
+    points = depth_io.backproject(depth_io.render_depth(plank(), cam), cam)
     assert len(points) > 500
     on_top = np.abs(points[:, 2] - UPPER[2]) < 1e-3
     on_front = np.abs(points[:, 1] - LOWER[1]) < 1e-3
@@ -99,7 +90,7 @@ def test_backprojected_points_lie_on_the_visible_faces():
 def test_partial_view_is_inside_the_full_binary_grid():
     mesh = trimesh.creation.box(extents=(0.6, 0.3, 0.1))
     mesh.apply_translation((0.3, 0.0, -0.05))
-    occupancy = partial_view_occupancy(mesh, side_camera(), GRID)
+    occupancy = depth_io.partial_view_occupancy(mesh, side_camera(), GRID)
     full = voxelize_mesh(mesh, GRID).binary
     assert occupancy.sum() > 20
     assert (occupancy & full).sum() / occupancy.sum() > 0.99
@@ -111,53 +102,100 @@ def test_roi_segments_the_body_from_the_floor():
     floor.apply_translation((0.3, 0.0, -0.3))
     scene = trimesh.util.concatenate([plank(), floor])
     cam = side_camera()
-    depth = render_depth(scene, cam)
-    everything = depth_to_occupancy(depth, cam, GRID)
-    body = depth_to_occupancy(depth, cam, GRID, LOWER - 0.01, UPPER + 0.01)
+    depth = depth_io.render_depth(scene, cam)
+    everything = depth_io.depth_to_occupancy(depth, cam, GRID)
+    body = depth_io.depth_to_occupancy(depth, cam, GRID, LOWER - 0.01, UPPER + 0.01)
     floor_k = int(GRID.to_voxel([0, 0, -0.3])[2])
     assert everything[:, :, floor_k - 1 : floor_k + 1].any()
     assert not body[:, :, : floor_k + 2].any() and body.any()
     with pytest.raises(UserError, match="roi"):
-        points_to_occupancy(backproject(depth, cam), GRID, [5, 5, 5], [6, 6, 6])
+        depth_io.points_to_occupancy(depth_io.backproject(depth, cam), GRID, [5, 5, 5], [6, 6, 6])
     with pytest.raises(UserError, match="roi"):
-        points_to_occupancy(backproject(depth, cam), GRID, [0, 0, 0], None)
+        depth_io.points_to_occupancy(depth_io.backproject(depth, cam), GRID, [0, 0, 0], None)
+
+
+def _plank_on_floor() -> trimesh.Trimesh:
+    # below the grid, so every floor point is culled; small enough that no camera below has a
+    # floor vertex behind it (the renderer drops such triangles rather than clipping them)
+    floor = trimesh.creation.box(extents=(1.2, 1.2, 0.02))
+    floor.apply_translation((0.3, 0.4, -0.5))
+    return trimesh.util.concatenate([plank(), floor])
+
+
+@pytest.mark.parametrize("cam", [
+    side_camera(),
+    # looking straight down the z axis: rays with zero x or y components (parallel slabs)
+    PinholeCamera.kinect((0.3, 0.0, 1.0), (0.3, 0.0, 0.0), up=(1.0, 0.0, 0.0),
+                         width_px=81, height_px=61),
+    # the camera inside the grid's box, so rays start in it (near depth 0)
+    PinholeCamera.kinect((0.3, -0.3, 0.05), (0.3, 1.0, -0.5), width_px=120, height_px=90),
+], ids=["side", "top-down", "inside-the-grid"])
+def test_grid_points_are_exactly_the_backprojected_points_in_the_grid(cam):
+    """The ray-box cull drops only points outside the grid; the kept ones are bit-identical."""
+    depth = depth_io.render_depth(_plank_on_floor(), cam)
+    offset = 1e-3 * GRID.pitch_m
+    every = depth_io.backproject(depth, cam, offset)
+    culled = depth_io.grid_points_m(depth, cam, GRID, offset)
+    in_grid = depth_io.inside_box(every, np.asarray(GRID.origin_m), GRID.upper_m)
+    assert in_grid.sum() > 50 and (~in_grid).sum() > 50  # the scene has both kinds
+    kept = {row.tobytes() for row in culled}
+    assert {row.tobytes() for row in every[in_grid]} <= kept  # none of the grid's lost
+    assert kept <= {row.tobytes() for row in every}  # nothing invented, bit for bit
+    margin = depth_io.GRID_CULL_MARGIN_VOXELS * GRID.pitch_m
+    assert depth_io.inside_box(culled, np.asarray(GRID.origin_m) - 1.01 * margin,
+                               GRID.upper_m + 1.01 * margin).all()
+    for lower, upper in ((None, None), (LOWER - 0.01, UPPER + 0.01)):
+        reference = depth_io.points_to_occupancy(every, GRID, lower, upper)
+        assert np.array_equal(depth_io.depth_to_occupancy(depth, cam, GRID, lower, upper),
+                              reference)
+
+
+def test_an_empty_roi_or_grid_is_explained_with_every_point_of_the_frame():
+    cam = side_camera()
+    depth = depth_io.render_depth(_plank_on_floor(), cam)
+    total = len(depth_io.backproject(depth, cam))
+    # the floor lies in this roi but outside the grid
+    with pytest.raises(UserError, match=f"inside the voxel grid \\({total} points"):
+        depth_io.depth_to_occupancy(depth, cam, GRID, [-1, -1, -0.52], [1, 1, -0.48])
+    with pytest.raises(UserError, match=f"inside the roi .*\\({total} points"):
+        depth_io.depth_to_occupancy(depth, cam, GRID, [5, 5, 5], [6, 6, 6])
 
 
 def test_kinect_noise_is_seeded_and_follows_the_quadratic_model():
     depth = np.full((200, 200), 2.0, dtype=np.float32)
-    noisy = KinectNoise(seed=3, dropout_probability=0.1).apply(depth)
-    again = KinectNoise(seed=3, dropout_probability=0.1).apply(depth)
+    noisy = depth_io.KinectNoise(seed=3, dropout_probability=0.1).apply(depth)
+    again = depth_io.KinectNoise(seed=3, dropout_probability=0.1).apply(depth)
     assert np.array_equal(noisy, again, equal_nan=True)
     assert np.isnan(noisy).mean() == pytest.approx(0.1, abs=0.01)
     assert np.nanstd(noisy) == pytest.approx(1.43e-3 * 4.0, rel=0.05)
     assert abs(np.nanmean(noisy) - 2.0) < 1e-4
     assert not np.array_equal(
-        noisy, KinectNoise(seed=4, dropout_probability=0.1).apply(depth), equal_nan=True
+        noisy, depth_io.KinectNoise(seed=4, dropout_probability=0.1).apply(depth), equal_nan=True
     )
 
 
 def test_png_in_millimetres_roundtrips_and_gives_the_same_grid(tmp_path):
     mesh, cam = plank(), side_camera()
-    depth = render_depth(mesh, cam)
-    path = save_depth_png(tmp_path / "view.png", depth)
-    loaded = load_depth_image(path, camera=cam)
+    depth = depth_io.render_depth(mesh, cam)
+    path = depth_io.save_depth_png(tmp_path / "view.png", depth)
+    loaded = depth_io.load_depth_image(path, camera=cam)
     assert loaded.dtype == np.float32
     assert np.array_equal(np.isnan(loaded), np.isnan(depth))
     assert np.nanmax(np.abs(loaded - depth)) <= 0.0005 + 1e-6
     # a grid whose voxel boundaries do not coincide with the plank's faces (1 mm quantisation
     # would move points across such a boundary)
     grid = GridSpec(32, (-0.05, -0.35, -0.34), 0.7 / 32)
-    from_png = depth_to_occupancy(loaded, cam, grid)
-    synthetic = partial_view_occupancy(mesh, cam, grid)
+    from_png = depth_io.depth_to_occupancy(loaded, cam, grid)
+    synthetic = depth_io.partial_view_occupancy(mesh, cam, grid)
     assert (from_png != synthetic).sum() <= 0.01 * synthetic.sum()
     np.save(tmp_path / "view.npy", depth)
-    assert np.array_equal(load_depth_image(tmp_path / "view.npy"), depth, equal_nan=True)
+    assert np.array_equal(depth_io.load_depth_image(tmp_path / "view.npy"), depth, equal_nan=True)
 
 
 def test_invalid_pixels_become_nan(tmp_path):
     millimetres = np.array([[0, 1000, 20000], [1500, 65535, 30]], dtype=np.uint16)
     Image.fromarray(millimetres).save(tmp_path / "d.png")
-    depth = load_depth_image(tmp_path / "d.png")
+    depth = depth_io.load_depth_image(tmp_path / "d.png")
     assert np.allclose(depth[[0, 1], [1, 0]], [1.0, 1.5])
     assert np.isnan(depth[0, 0]) and np.isnan(depth[0, 2]) and np.isnan(depth[1, 1])
     assert np.isnan(depth[1, 2])  # 3 cm: closer than any depth camera measures
@@ -188,7 +226,7 @@ def test_bad_depth_files_are_one_line_user_errors(tmp_path, case):
         path = tmp_path / "d.jpg"
         path.write_bytes(b"x")
     with pytest.raises(UserError) as info:
-        load_depth_image(path, camera=cam)
+        depth_io.load_depth_image(path, camera=cam)
     assert "\n" not in str(info.value) and str(path) in str(info.value)
 
 
@@ -201,7 +239,7 @@ def test_framing_camera_sees_the_whole_body(view):
     corners = trimesh.bounds.corners(np.stack([lower, upper]))
     pixels = cam.project(cam.to_camera(corners))
     assert np.all((pixels >= 0) & (pixels <= [cam.width_px - 1, cam.height_px - 1]))
-    points = backproject(render_depth(body, cam), cam)
+    points = depth_io.backproject(depth_io.render_depth(body, cam), cam)
     # the top face is seen from end to end
     top = points[np.abs(points[:, 2]) < 1e-4]
     assert top[:, 0].min() < 0.03 and top[:, 0].max() > 1.27

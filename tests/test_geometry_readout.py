@@ -151,3 +151,31 @@ def test_median_smoothing_equals_numpys_nanmedian_of_each_window(rng):
         expected = np.where(np.isnan(sag), np.nan, expected)
         np.testing.assert_array_equal(median_smoothed(sag, radius), expected)
     assert median_smoothed(sag, 0) is sag
+
+
+def test_the_nine_value_sorting_network_sorts_every_input():
+    """0-1 principle: a comparator network that sorts all 2⁹ binary inputs sorts any input."""
+    from defonet.geometry.readout import SORT9
+
+    bits = (np.arange(2**9)[:, None] >> np.arange(9)) & 1
+    planes = [bits[:, i] for i in range(9)]
+    for a, b in SORT9:
+        planes[a], planes[b] = np.minimum(planes[a], planes[b]), np.maximum(planes[a], planes[b])
+    np.testing.assert_array_equal(np.stack(planes, axis=1), np.sort(bits, axis=1))
+
+
+def test_a_float32_tsdf_reads_exactly_like_its_float64_copy(rng):
+    """The TSDF readout reads a float32 grid in place; only the gathered values go to
+    float64, which must give the heights of the float64 copy bit for bit."""
+    from defonet.geometry.readout import surface_heights_voxels
+
+    r = 24
+    z = np.arange(r) + 0.5
+    surface = 9.0 + rng.normal(0, 2.0, size=(r, r, 1))
+    tsdf = np.clip(z - surface, -3, 3).astype(np.float32)
+    tsdf[:3, :3] = 3.0  # empty columns
+    tsdf[5, 5, 12] = 0.2  # a thin body that holds no centre
+    heights32 = surface_heights_voxels(tsdf, "tsdf")
+    heights64 = surface_heights_voxels(tsdf.astype(np.float64), "tsdf")
+    assert np.isnan(heights32[:3, :3]).all() and np.isfinite(heights32[6:, 6:]).all()
+    np.testing.assert_array_equal(heights32, heights64)

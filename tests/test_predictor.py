@@ -67,13 +67,12 @@ def test_input_grid_is_the_dataset_depth_path(tmp_path):
     depth = render_depth(mesh, cam)
     grid = predictor.grid
     expected = partial_view_occupancy(mesh, cam, grid, None, *roi())
-    got = predictor.input_occupancy(predictor.depth_points_m(depth, cam), roi())
+    got, _ = predictor.depth_to_grid(depth, cam, roi())
     assert np.array_equal(got, expected)
     # the .npy loader path (metres) gives the same grid
     np.save(tmp_path / "d.npy", depth)
     depth_npy, _ = predictor.read_depth(tmp_path / "d.npy", cam)
-    points = predictor.depth_points_m(depth_npy, cam)
-    assert np.array_equal(predictor.input_occupancy(points, roi()), expected)
+    assert np.array_equal(predictor.depth_to_grid(depth_npy, cam, roi())[0], expected)
 
 
 def test_observed_top_is_the_undeformed_surface():
@@ -81,7 +80,7 @@ def test_observed_top_is_the_undeformed_surface():
     predictor = Predictor(FemOracle())
     cam = camera()
     depth = render_depth(bridge().undeformed_mesh(), cam)
-    points = predictor.observed_points_m(predictor.depth_points_m(depth, cam), roi())
+    _, points = predictor.depth_to_grid(depth, cam, roi())
     top = observed_top_heights_m(points, predictor.grid)
     seen = np.isfinite(top)
     assert seen.sum() > 20

@@ -224,6 +224,57 @@ def _pixel_rays(width_px: int, height_px: int, fx: float, fy: float, cx: float, 
     return rays, lengths
 
 
+@dataclass(frozen=True, eq=False)
+class _WorldRays:
+    """One camera's pixel rays in the world frame: pixel p at z-depth z sees eye + z·rays[:, p]."""
+
+    eye_m: np.ndarray  # (3,) the camera centre
+    rays: np.ndarray  # (3, H·W) world-frame rays of unit camera z, one contiguous row per axis
+    lengths: np.ndarray  # (H·W,) their lengths (a shift along the ray of s metres is s / length in z)
+
+
+def _camera_key(camera: PinholeCamera) -> tuple:
+    return (camera.width_px, camera.height_px, camera.fx, camera.fy, camera.cx, camera.cy,
+            np.asarray(camera.world_from_camera, dtype=np.float64).tobytes())
+
+
+@lru_cache(maxsize=4)
+def _world_rays(key: tuple) -> _WorldRays:
+    width_px, height_px, fx, fy, cx, cy, pose_bytes = key
+    pose = np.frombuffer(pose_bytes, dtype=np.float64).reshape(4, 4)
+    rays_cam, lengths = _pixel_rays(width_px, height_px, fx, fy, cx, cy)
+    rays_cam = rays_cam.reshape(-1, 3)
+    # Rotated axis by axis in one fixed order, elementwise (no BLAS): every caller that moves a
+    # subset of pixels gets bit-identical points to one that moves them all.
+    rays = np.stack([pose[a, 0] * rays_cam[:, 0] + pose[a, 1] * rays_cam[:, 1] + pose[a, 2]
+                     for a in range(3)])
+    for array in (rays, lengths):
+        array.flags.writeable = False
+    return _WorldRays(pose[:3, 3].copy(), rays, lengths.reshape(-1))
+
+
+def _points_on_rays(view: _WorldRays, pixels: np.ndarray, z_m: np.ndarray,
+                    depth_offset_m: float) -> np.ndarray:
+    """(N, 3) world points of `pixels` at z-depths `z_m`, moved `depth_offset_m` along the ray."""
+    if depth_offset_m:
+        z_m = z_m + depth_offset_m / view.lengths[pixels]
+    points = np.empty((len(pixels), 3))
+    for axis in range(3):
+        points[:, axis] = view.eye_m[axis] + z_m * view.rays[axis, pixels]
+    return points
+
+
+def _checked_depth(depth_m: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    depth = np.asarray(depth_m)
+    if depth.shape != (camera.height_px, camera.width_px):
+        raise UserError(
+            f"depth image is {depth.shape[-1] if depth.ndim else '?'}x"
+            f"{depth.shape[0] if depth.ndim else '?'} px, the camera is "
+            f"{camera.width_px}x{camera.height_px} px"
+        )
+    return depth
+
+
 def backproject(
     depth_m: np.ndarray, camera: PinholeCamera, depth_offset_m: float = 0.0
 ) -> np.ndarray:
@@ -231,21 +282,63 @@ def backproject(
 
     `depth_offset_m` moves every point along its ray (positive = away from the camera).
     """
-    depth = np.asarray(depth_m, dtype=np.float64)
-    if depth.shape != (camera.height_px, camera.width_px):
-        raise UserError(
-            f"depth image is {depth.shape[-1] if depth.ndim else '?'}x"
-            f"{depth.shape[0] if depth.ndim else '?'} px, the camera is "
-            f"{camera.width_px}x{camera.height_px} px"
-        )
+    depth = np.asarray(_checked_depth(depth_m, camera), dtype=np.float64).reshape(-1)
     valid = np.flatnonzero(np.isfinite(depth) & (depth > 0))
-    all_rays, all_lengths = _pixel_rays(camera.width_px, camera.height_px, camera.fx,
-                                        camera.fy, camera.cx, camera.cy)
-    rays = all_rays.reshape(-1, 3)[valid]
-    z = depth.reshape(-1)[valid]
-    if depth_offset_m:
-        z = z + depth_offset_m / all_lengths.reshape(-1)[valid]
-    return camera.to_world(rays * z[:, None])
+    return _points_on_rays(_world_rays(_camera_key(camera)), valid, depth[valid], depth_offset_m)
+
+
+#: The box a ray is tested against is the grid's, widened by this fraction of a voxel: far
+#: beyond float rounding, so no point the exact voxel test would keep is culled.
+GRID_CULL_MARGIN_VOXELS = 1e-2
+
+
+@lru_cache(maxsize=4)
+def _grid_depth_window(key: tuple, grid: GridSpec, depth_offset_m: float):
+    """Per pixel (H·W,), the raw z-depths at which its nudged point lies in the grid's box
+    (widened), as float32 (near, far); near = +inf, far = −inf where the ray misses the box.
+
+    A slab test of every ray, once per camera, grid and nudge. The window starts above 0, so
+    a depth inside it is a valid one (NaN compares false)."""
+    view = _world_rays(key)
+    margin_m = GRID_CULL_MARGIN_VOXELS * grid.pitch_m
+    lower_m = np.asarray(grid.origin_m) - margin_m
+    upper_m = np.asarray(grid.upper_m) + margin_m
+    near = np.zeros(view.rays.shape[1])  # z > 0: in front of the camera
+    far = np.full(view.rays.shape[1], np.inf)
+    for axis in range(3):
+        eye, ray = view.eye_m[axis], view.rays[axis]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            to_lower, to_upper = (lower_m[axis] - eye) / ray, (upper_m[axis] - eye) / ray
+        parallel_inside = lower_m[axis] <= eye <= upper_m[axis]
+        near = np.maximum(near, np.where(ray != 0, np.minimum(to_lower, to_upper),
+                                         -np.inf if parallel_inside else np.inf))
+        far = np.minimum(far, np.where(ray != 0, np.maximum(to_lower, to_upper),
+                                       np.inf if parallel_inside else -np.inf))
+    # the window is on the nudged depth z + offset / length; shift it back to the raw depth
+    nudge_z_m = depth_offset_m / view.lengths
+    crossing = near <= far
+    tiny = np.finfo(np.float32).smallest_subnormal
+    near_raw = np.where(crossing, np.maximum(near - nudge_z_m, tiny), np.inf).astype(np.float32)
+    far_raw = np.where(crossing, far - nudge_z_m, -np.inf).astype(np.float32)
+    for array in (near_raw, far_raw):
+        array.flags.writeable = False
+    return near_raw, far_raw
+
+
+def grid_points_m(
+    depth_m: np.ndarray, camera: PinholeCamera, grid: GridSpec, depth_offset_m: float = 0.0
+) -> np.ndarray:
+    """The points of `backproject` that can lie in `grid` (its box widened by a hundredth of a
+    voxel), bit-identical to `backproject`'s. Each pixel's depth is compared with the depths at
+    which its ray is inside the box (in float32: a depth of 1 m rounds by 0.06 µm, the widening
+    is 22 µm on the finest grid we ship), and only the pixels kept are back-projected: a
+    640×480 frame costs ~0.6 ms, and a floor or wall outside the grid costs nothing."""
+    depth = _checked_depth(depth_m, camera).reshape(-1)
+    key = _camera_key(camera)
+    near, far = _grid_depth_window(key, grid, float(depth_offset_m))
+    pixels = np.flatnonzero((depth >= near) & (depth <= far))
+    return _points_on_rays(_world_rays(key), pixels, depth[pixels].astype(np.float64),
+                           depth_offset_m)
 
 
 def points_to_occupancy(
@@ -258,9 +351,9 @@ def points_to_occupancy(
     UserError (an empty ROI is a mistake, not an empty body).
     """
     points = np.asarray(points_m, dtype=float).reshape(-1, 3)
-    keep = np.ones(len(points), dtype=bool)
     if (roi_lower_m is None) != (roi_upper_m is None):
         raise UserError("roi needs both lower and upper corners")
+    inside = np.ones(len(points), dtype=bool)
     if roi_lower_m is not None:
         lower = np.asarray(roi_lower_m, dtype=float)
         upper = np.asarray(roi_upper_m, dtype=float)
@@ -268,30 +361,58 @@ def points_to_occupancy(
             raise UserError(
                 f"roi must be two 3-D corners with lower < upper, got {lower} and {upper}"
             )
-        keep &= np.all((points >= lower) & (points <= upper), axis=1)
-        if not keep.any():
+        inside = inside_box(points, lower, upper)
+        if not inside.any():
             raise UserError(
                 f"no depth point lies inside the roi {lower.tolist()}–{upper.tolist()} m "
                 f"({len(points)} points in total)"
             )
-    index = np.floor(grid.to_voxel(points[keep])).astype(np.int64)
-    inside = np.all((index >= 0) & (index < grid.resolution), axis=1)
+    # Axis by axis (1-D loops, several times faster than broadcasting over the (N, 3) layout),
+    # and no copy of the points the roi keeps; the flat index is exact in float64.
+    flat = np.zeros(len(points))
+    for axis in range(3):
+        voxel = np.floor((points[:, axis] - grid.origin_m[axis]) / grid.pitch_m)
+        inside &= (voxel >= 0) & (voxel < grid.resolution)
+        flat = flat * grid.resolution + voxel
     if not inside.any():
         raise UserError(
             f"no depth point lies inside the voxel grid ({len(points)} points in total)"
         )
     occupancy = np.zeros(grid.shape, dtype=bool)
-    index = index[inside]
-    occupancy[index[:, 0], index[:, 1], index[:, 2]] = True
+    occupancy.reshape(-1)[flat[inside].astype(np.int64)] = True
     return occupancy
+
+
+def inside_box(points_m: np.ndarray, lower_m: np.ndarray, upper_m: np.ndarray) -> np.ndarray:
+    """(N,) whether each point lies in the closed box, axis by axis (1-D loops)."""
+    inside = np.ones(len(points_m), dtype=bool)
+    for axis in range(3):
+        column = points_m[:, axis]
+        inside &= (column >= lower_m[axis]) & (column <= upper_m[axis])
+    return inside
 
 
 def depth_to_occupancy(
     depth_m: np.ndarray, camera: PinholeCamera, grid: GridSpec, roi_lower_m=None, roi_upper_m=None
 ) -> np.ndarray:
     """A depth image (real or synthetic) → partial occupancy grid: THE input path of the model."""
-    points = backproject(depth_m, camera, depth_offset_m=SURFACE_NUDGE_VOXELS * grid.pitch_m)
-    return points_to_occupancy(points, grid, roi_lower_m, roi_upper_m)
+    return grid_points_and_occupancy(depth_m, camera, grid, roi_lower_m, roi_upper_m)[1]
+
+
+def grid_points_and_occupancy(
+    depth_m: np.ndarray, camera: PinholeCamera, grid: GridSpec, roi_lower_m=None, roi_upper_m=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(`grid_points_m`, the occupancy `depth_to_occupancy` returns): the predictor keeps the
+    points for its readout of the observed surface."""
+    offset_m = SURFACE_NUDGE_VOXELS * grid.pitch_m
+    points = grid_points_m(depth_m, camera, grid, offset_m)
+    try:
+        return points, points_to_occupancy(points, grid, roi_lower_m, roi_upper_m)
+    except UserError:
+        # Nothing in the roi or the grid: the error names every point of the frame, not only
+        # those the box test kept (this call raises; no point it keeps lies in the grid).
+        return points, points_to_occupancy(backproject(depth_m, camera, offset_m), grid,
+                                           roi_lower_m, roi_upper_m)
 
 
 def partial_view_occupancy(

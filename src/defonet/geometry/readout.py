@@ -57,27 +57,39 @@ def _check_kind(kind: str) -> None:
 
 
 def _topmost(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the topmost True along the last axis, and whether there is one."""
+    """Index of the topmost True along the last axis (0 where none), and whether there is one.
+
+    (k + 1)·mask[..., k] peaks at the topmost True: one reduction, not a reversed argmax plus
+    an `any`."""
     r = mask.shape[-1]
-    return r - 1 - np.argmax(mask[..., ::-1], axis=-1), mask.any(axis=-1)
+    ranks = np.arange(1, r + 1, dtype=np.uint8 if r < 256 else np.uint32)
+    top = np.max(mask * ranks, axis=-1).astype(np.intp) - 1
+    return np.maximum(top, 0), top >= 0
 
 
 def _take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.take_along_axis(values, index[..., None], axis=-1)[..., 0]
 
 
+def _take_f64(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    return _take(values, index).astype(np.float64)
+
+
 def _tsdf_heights_vox(f: np.ndarray) -> np.ndarray:
+    """`f` in its own dtype: the thresholds (0, 0.5) are exact in float32, and only the few
+    values read per column go to float64, so a float32 grid gives the same heights as its
+    float64 copy, without making one (a 2 MB copy at 64³, ~0.1 ms plus its page faults)."""
     r = f.shape[-1]
     k, has_inside = _topmost(f <= 0)
     j, has_near = _topmost(f < THIN_BODY_DISTANCE_VOXELS)
     j1 = np.minimum(j + 1, r - 1)
-    from_j = j + 0.5 - _take(f, j)
-    from_j1 = np.where(j < r - 1, j1 + 0.5 - _take(f, j1), -np.inf)
+    from_j = j + 0.5 - _take_f64(f, j)
+    from_j1 = np.where(j < r - 1, j1 + 0.5 - _take_f64(f, j1), -np.inf)
     thin_above = np.where(from_j1 > from_j, j1, j)
     # The first centre above the surface: above the topmost inside centre, or the thin body's.
     above = np.where(has_inside & (k >= j - 1), np.minimum(k + 1, r - 1), thin_above)
-    f_above = _take(f, above)
-    f_next = _take(f, np.minimum(above + 1, r - 1))
+    f_above = _take_f64(f, above)
+    f_next = _take_f64(f, np.minimum(above + 1, r - 1))
     slope = np.where(
         above < r - 1, np.clip(f_next - f_above, SLOPE_LIMITS[0], SLOPE_LIMITS[1]), 1.0
     )
@@ -104,10 +116,11 @@ def surface_heights_voxels(
 ) -> np.ndarray:
     """Top-surface height per column in voxel units above the grid bottom, shape values[..., 0]."""
     _check_kind(kind)
-    values = np.asarray(values, dtype=np.float64)
     threshold = DEFAULT_THRESHOLD[kind] if occupied_threshold is None else occupied_threshold
     if kind == "tsdf":
-        return _tsdf_heights_vox(values)
+        values = np.asarray(values)
+        return _tsdf_heights_vox(values if values.dtype.kind == "f" else values.astype(np.float64))
+    values = np.asarray(values, dtype=np.float64)
     if kind == "fraction":
         return _fraction_heights_vox(values, threshold)
     return _binary_heights_vox(values, threshold)
@@ -142,27 +155,52 @@ def interior_columns(defined: np.ndarray) -> np.ndarray:
 DEFAULT_SMOOTHING_VOXELS = 1
 
 
+#: A sorting network for 9 values (25 compare-exchanges; checked on all 2⁹ 0/1 inputs by the
+#: tests): the 3×3 window's order statistics as elementwise min/max over whole sag maps.
+SORT9 = ((0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (0, 3),
+         (3, 6), (0, 3), (1, 4), (4, 7), (1, 4), (2, 5), (5, 8), (2, 5), (1, 3), (5, 7),
+         (2, 6), (4, 6), (2, 4), (2, 3), (5, 6))
+
+
 def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
     """NaN-aware (2r+1)² median of a (..., X, Y) sag map; undefined columns stay NaN.
 
     Equal to `np.nanmedian` over each window (the mean of the two middle values for an even
-    count), computed by one sort of all windows: `np.nanmedian` falls back to a per-window
-    loop when windows hold NaN, ~10 ms for a 64² map against ~1 ms here.
+    count). The windows are sorted with NaN last: for the 3×3 window by `SORT9` on the nine
+    shifted maps (~4× faster than sorting 4096 rows of 9), else by one `np.sort` of all
+    windows (`np.nanmedian` falls back to a per-window loop when windows hold NaN, ~10 ms for a
+    64² map).
     """
     if radius <= 0:
         return sag
-    from numpy.lib.stride_tricks import sliding_window_view
-
     width = 2 * radius + 1
     pad = [(0, 0)] * (sag.ndim - 2) + [(radius, radius), (radius, radius)]
-    windows = sliding_window_view(np.pad(sag, pad, constant_values=np.nan), (width, width),
-                                  axis=(-2, -1))
-    ordered = np.sort(windows.reshape(*windows.shape[:-2], width * width), axis=-1)  # NaN last
-    count = np.sum(~np.isnan(ordered), axis=-1)
+    padded = np.pad(sag, pad, constant_values=np.nan)
+    if width == 3:
+        ordered = _sorted_3x3_windows(padded)
+        count = sum(np.isfinite(plane) for plane in ordered)
+        ordered = np.stack(ordered, axis=-1)
+    else:
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        windows = sliding_window_view(padded, (width, width), axis=(-2, -1))
+        ordered = np.sort(windows.reshape(*windows.shape[:-2], width * width), axis=-1)
+        count = np.sum(~np.isnan(ordered), axis=-1)
     low = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
     high = np.take_along_axis(ordered, (count // 2)[..., None], axis=-1)[..., 0]
     smoothed = np.where(count > 0, (low + high) / 2, np.nan)
     return np.where(np.isnan(sag), np.nan, smoothed)
+
+
+def _sorted_3x3_windows(padded: np.ndarray) -> list[np.ndarray]:
+    """The nine values of every 3×3 window of a NaN-padded (..., X+2, Y+2) map, ascending per
+    position, NaN (as +inf) last."""
+    x, y = padded.shape[-2] - 2, padded.shape[-1] - 2
+    planes = [np.where(np.isnan(p), np.inf, p)
+              for p in (padded[..., i:i + x, j:j + y] for i in range(3) for j in range(3))]
+    for a, b in SORT9:
+        planes[a], planes[b] = np.minimum(planes[a], planes[b]), np.maximum(planes[a], planes[b])
+    return planes
 
 
 def max_deflection(

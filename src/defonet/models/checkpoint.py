@@ -142,21 +142,27 @@ class LoadedGenerator:
         return grids, conditions
 
     @torch.no_grad()
-    def predict_all(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> dict:
-        """Every head: `occupancy` probability and, with the TSDF head, `tsdf` (voxel units)."""
+    def _forward(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> dict:
         grids, conditions = self._check_input(input_occupancy, raw_conditions)
         encoded = torch.from_numpy(self.encoder.encode(conditions))
-        x = torch.from_numpy(grids.astype(np.float32))
         self.generator.eval()
-        out = self.generator(x, encoded)
+        return self.generator(torch.from_numpy(grids.astype(np.float32)), encoded)
+
+    def predict_all(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> dict:
+        """Every head: `occupancy` probability and, with the TSDF head, `tsdf` (voxel units)."""
+        out = self._forward(input_occupancy, raw_conditions)
         result = {"occupancy": torch.sigmoid(out["logits"]).numpy().astype(np.float32)}
         if "tsdf" in out:
             result["tsdf"] = out["tsdf"].numpy().astype(np.float32)
         return result
 
     def predict(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> np.ndarray:
-        """The primary output (B, R, R, R): occupancy probability or TSDF in voxel units."""
-        return self.predict_all(input_occupancy, raw_conditions)[self.output_kind]
+        """The primary output (B, R, R, R): occupancy probability or TSDF in voxel units (the
+        other head is not computed: a TSDF model's sigmoid costs ~1 ms of a 64³ prediction)."""
+        out = self._forward(input_occupancy, raw_conditions)
+        if self.output_kind == "tsdf":
+            return out["tsdf"].numpy().astype(np.float32, copy=False)
+        return torch.sigmoid(out["logits"]).numpy().astype(np.float32, copy=False)
 
     def occupancy(self, output: np.ndarray) -> np.ndarray:
         """Binary grid from a primary output (threshold 0.5, or TSDF below half a voxel)."""
