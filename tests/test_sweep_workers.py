@@ -129,6 +129,33 @@ def test_a_killed_worker_is_resumed_with_its_trial_failed_and_rerun(tmp_path):
     assert all(r.info.status != "RUNNING" for r in children + parents)
 
 
+def test_a_trial_killed_before_it_named_its_worker_is_retried_after_the_grace_period(tmp_path):
+    """kill -9 between Optuna creating a trial and the objective recording its worker leaves a
+    RUNNING trial that names no process (the kill campaign hit it once in 20 points). It held
+    a slot forever and the rerun stopped one trial short; now it is failed and re-run once
+    older than the grace period."""
+    tracking_uri = fresh_tracking_uri(tmp_path)
+    conf = write_fake_conf(tmp_path, tracking_uri)
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+
+    def args(n_trials):
+        return [o.replace("sweep.grace_period_s=10", "sweep.grace_period_s=2")
+                for o in overrides(tmp_path, conf, n_trials, "sweep.train_overrides=[]",
+                                   "sweep.pruner.kind=none")]
+
+    spec, _ = sweep_from_overrides(args(1))
+    run_sweep(spec)
+    optuna.load_study(study_name="tiny", storage=storage).ask()  # RUNNING, no worker, no params
+    spec, _ = sweep_from_overrides(args(2))
+    started = time.monotonic()
+    result = run_sweep(spec)
+    trials = optuna.load_study(study_name="tiny", storage=storage).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL,
+                                         TrialState.COMPLETE]
+    assert trials[1].user_attrs["killed"] and result.n_complete == 2
+    assert result.ran_here == [2] and time.monotonic() - started >= 2
+
+
 def test_entry_script_reports_a_bad_setting_in_one_line(tmp_path):
     out = subprocess.run(SWEEP + ["sweep=tiny", "sweep.sampler=annealing"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=60)

@@ -299,19 +299,25 @@ def counted_trials(study) -> list:
     return [t for t in trials if is_counted(t, retried)]
 
 
-def fail_dead_trials(study, client) -> list[int]:
+def fail_dead_trials(study, client, grace_period_s: float) -> list[int]:
     """Fail RUNNING trials whose worker died on this host, close their runs, re-enqueue them.
 
-    Workers on other hosts are covered by Optuna's heartbeat (failed after the grace period)."""
+    Workers on other hosts are covered by Optuna's heartbeat (failed after the grace period).
+    A RUNNING trial that names no worker was killed between Optuna creating it and its
+    objective starting (a few milliseconds; the kill campaign hit it once in 20 points): no
+    process can be asked about it, so once it is older than the grace period it is failed too."""
     from optuna.trial import TrialState
 
     me = worker_identity()
     failed = []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         attrs = trial.user_attrs
-        if attrs.get("worker_host") != me["worker_host"] or "worker_pid" not in attrs:
+        if "worker_pid" not in attrs:
+            if not _older_than(trial, grace_period_s):
+                continue
+        elif attrs.get("worker_host") != me["worker_host"]:
             continue
-        if attrs["worker_pid"] == me["worker_pid"] or pid_alive(int(attrs["worker_pid"])):
+        elif attrs["worker_pid"] == me["worker_pid"] or pid_alive(int(attrs["worker_pid"])):
             continue
         study._storage.set_trial_user_attr(trial._trial_id, KILLED_ATTR, True)
         if not study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL):
@@ -322,8 +328,23 @@ def fail_dead_trials(study, client) -> list[int]:
             tracking.close_trial_run(client, run_id, "FAIL", error="worker killed; retried")
         _retry_callback(None)(study, study._storage.get_trial(trial._trial_id))
         log.warning("trial %d: its worker (pid %s) is gone; marked failed and re-enqueued",
-                    trial.number, attrs["worker_pid"])
+                    trial.number, attrs.get("worker_pid", "never recorded"))
     return failed
+
+
+def _older_than(trial, seconds: float) -> bool:
+    import datetime
+
+    started = trial.datetime_start  # Optuna's local wall clock, naive
+    return started is None or (datetime.datetime.now() - started).total_seconds() > seconds
+
+
+def ownerless_running(trials) -> list[int]:
+    """Numbers of the RUNNING trials that name no worker (see `fail_dead_trials`)."""
+    from optuna.trial import TrialState
+
+    return [t.number for t in trials
+            if t.state == TrialState.RUNNING and "worker_pid" not in t.user_attrs]
 
 
 def ensure_parent_run(spec: SweepSpec, study, created: bool, client, experiment_id: str,
@@ -385,7 +406,7 @@ def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = N
     parent_id = ensure_parent_run(spec, study, created, client, experiment_id,
                                   _parent_params(spec, choices, n_trials))
     tracking.set_parent_status(client, parent_id, "RUNNING")
-    fail_dead_trials(study, client)
+    fail_dead_trials(study, client, spec.grace_period_s)
 
     ran_here: list[int] = []
     context = _TrialContext(spec, choices, tracking_overrides, parent_id, tracking_uri, client,
@@ -393,12 +414,26 @@ def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = N
     started = time.monotonic()
     interrupted = False
     failures = 0
+    waited_for: set[int] = set()
     try:
         while True:
             if spec.timeout_s is not None and time.monotonic() - started >= spec.timeout_s:
                 break
-            if len(counted_trials(study)) >= n_trials:
-                break
+            counted = counted_trials(study)
+            if len(counted) >= n_trials:
+                waiting = ownerless_running(counted)
+                if not waiting:
+                    break
+                # A slot is held by a trial nobody runs: wait out the grace period, then it is
+                # failed and re-enqueued, and this worker runs it.
+                if not waited_for:
+                    print(f"sweep {spec.study_name}: trial(s) {waiting} name no worker (killed "
+                          f"as they started?); retrying them once {spec.grace_period_s} s old",
+                          file=sys.stderr, flush=True)
+                waited_for.update(waiting)
+                time.sleep(1.0)
+                fail_dead_trials(study, client, spec.grace_period_s)
+                continue
             try:
                 study.optimize(lambda trial: context.objective(study, trial, n_trials),
                                n_trials=1, catch=(_TrialError,),
