@@ -114,7 +114,8 @@ def generator_spec(**fields):
 
     base = dict(resolution=16, channels=(4, 8), latent_dim=8, condition_dim=0,
                 downsampling="strided", tsdf_head=True, truncation_voxels=3.0,
-                negative_slope=0.2, decoder_condition=False, decoder_coordinates=False)
+                negative_slope=0.2, decoder_condition=False, decoder_coordinates=False,
+                head_kernel=4)
     return GeneratorSpec(**{**base, **fields})
 
 

@@ -12,7 +12,7 @@ from defonet.models.critic import Critic
 from defonet.models.generator import Generator, GeneratorSpec, count_parameters
 from factories import critic_spec, generator_spec
 
-K3 = 4**3  # every conv and transposed conv has a 4³ kernel
+K3 = 4**3  # every conv and transposed conv has a 4³ kernel but the head's (`head_kernel`)
 
 
 def expected_generator_parameters(spec: GeneratorSpec) -> int:
@@ -28,8 +28,9 @@ def expected_generator_parameters(spec: GeneratorSpec) -> int:
     outs = list(reversed(ch[:-1])) + [heads]
     ins = [ch[-1]] + outs[:-1]
     coords = 3 if spec.decoder_coordinates else 0
-    for c_in, c_skip, c_out in zip(ins, reversed(ch), outs):  # decoder, skips concatenated
-        total += (c_in + c_skip + coords) * c_out * K3 + c_out
+    kernels = [K3] * (len(outs) - 1) + [spec.head_kernel**3]
+    for c_in, c_skip, c_out, k3 in zip(ins, reversed(ch), outs, kernels):  # skips concatenated
+        total += (c_in + c_skip + coords) * c_out * k3 + c_out
         if spec.decoder_condition and spec.condition_dim:  # FiLM: scale and shift per channel
             total += (spec.condition_dim + 1) * 2 * c_in
     return total
@@ -140,11 +141,14 @@ def test_decoder_coordinates_let_a_uniform_feature_map_vary_along_the_span():
     assert spread[True] > 1e-3
 
 
-def test_inference_reuses_the_coordinate_term_and_gives_the_training_output():
+@pytest.mark.parametrize("head_kernel", [4, 2])
+def test_inference_reuses_the_coordinate_term_and_gives_the_training_output(head_kernel):
     """At inference the coordinate channels' convolution is cached (it is constant); the
     output must be the full convolution's, and follow the weights when they change."""
     torch.manual_seed(0)
-    generator = _small(resolution=32, decoder_coordinates=True, decoder_condition=True)
+    generator = _small(resolution=32, decoder_coordinates=True, decoder_condition=True,
+                       head_kernel=head_kernel)
+    assert count_parameters(generator) == expected_generator_parameters(generator.spec)
     for film in generator.film:
         torch.nn.init.normal_(film.to_scale_shift.weight, std=0.5)
     x = (torch.rand(3, 1, 32, 32, 32) > 0.7).float()
@@ -266,3 +270,28 @@ def test_a_critic_layer_that_does_not_exist_is_refused(layer):
 def test_resolution_must_allow_every_halving():
     with pytest.raises(ConfigError, match="divisible"):
         generator_spec(resolution=24, channels=(4, 8, 16, 32))
+
+
+def test_a_kernel_2_head_emits_one_block_per_input_voxel():
+    """head_kernel=2 (no overlap): each full-resolution 2³ block depends on one voxel of the
+    level below, so changing that voxel changes exactly its block; the paper's 4³ head spreads
+    it over a 4³ neighbourhood."""
+    torch.manual_seed(0)
+    touched = {}
+    for head_kernel in (4, 2):
+        generator = _small(resolution=16, head_kernel=head_kernel).eval()
+        skips = [torch.rand(1, 4, 8, 8, 8), torch.rand(1, 8, 4, 4, 4)]
+        h = torch.rand(1, 8, 4, 4, 4)
+        with torch.no_grad():
+            base = generator.decode(h, skips)
+            skips[0][0, :, 3, 4, 5] += 1.0  # one voxel of the 8³ level feeding the head
+            moved = (generator.decode(h, skips) - base).abs().amax(dim=(0, 1)) > 1e-6
+        touched[head_kernel] = moved.nonzero().tolist()
+        assert generator.decoder[-1].kernel_size == (head_kernel,) * 3
+    assert sorted(touched[2]) == [[i, j, k] for i in (6, 7) for j in (8, 9) for k in (10, 11)]
+    assert len(touched[4]) == 4**3
+
+
+def test_an_unknown_head_kernel_is_refused():
+    with pytest.raises(ConfigError, match="head_kernel"):
+        generator_spec(head_kernel=3)

@@ -14,6 +14,9 @@ generator:
   negative_slope: 0.2
   decoder_condition: true
   decoder_coordinates: true
+  # The 64³ level's transposed-conv kernel: 4 as in the paper (overlapping, ~half of a CPU
+  # forward: oneDNN runs a 2-channel output poorly), or 2 (no overlap, 8x fewer FLOPs there).
+  head_kernel: 4
 critic:
   # Half the generator's widths: the critic's step (3 passes + the gradient penalty's double
   # backward) otherwise costs 2.5x the generator's on CPU; as a regulariser it needs less.

@@ -12,6 +12,7 @@ generator:
   # the paper's decoder sees the condition only through the latent, and no coordinates
   decoder_condition: false
   decoder_coordinates: false
+  head_kernel: 4
 critic:
   channels: [64, 128, 256, 512]
   condition_layer: 1

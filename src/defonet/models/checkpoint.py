@@ -217,7 +217,7 @@ def load_generator(
 #: conf/model/*.yaml sets every key for new trainings.
 LEGACY_GENERATOR_KEYS = {"downsampling": "strided", "tsdf_head": True, "truncation_voxels": 3.0,
                          "negative_slope": 0.2, "decoder_condition": False,
-                         "decoder_coordinates": False}
+                         "decoder_coordinates": False, "head_kernel": 4}
 
 
 def _with_legacy_keys(model_cfg: dict) -> dict:

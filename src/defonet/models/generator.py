@@ -33,6 +33,9 @@ from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
 
 DOWNSAMPLING = ("maxpool", "strided")
+#: The last decoder level's transposed-conv kernel: 4 (padding 1, the paper's, overlapping) or 2
+#: (no overlap: each input voxel emits its own 2³ block, 8× fewer FLOPs at full resolution).
+HEAD_KERNELS = (4, 2)
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,7 @@ class GeneratorSpec:
     negative_slope: float
     decoder_condition: bool
     decoder_coordinates: bool
+    head_kernel: int
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -68,6 +72,9 @@ class GeneratorSpec:
             raise ConfigError(f"model.latent_dim must be >= 1, got {self.latent_dim}")
         if self.truncation_voxels <= 0:
             raise ConfigError(f"model.truncation_voxels must be > 0, got {self.truncation_voxels}")
+        if self.head_kernel not in HEAD_KERNELS:
+            raise ConfigError(f"model.head_kernel={self.head_kernel!r} is not one of "
+                              f"{list(HEAD_KERNELS)}")
 
     @property
     def bottom_resolution(self) -> int:
@@ -157,9 +164,12 @@ class Generator(nn.Module):
         in_channels = [ch[-1]] + out_channels[:-1]
         skips = list(reversed(ch))
         extra = 3 if spec.decoder_coordinates else 0
+        last = len(out_channels) - 1
         self.decoder = nn.ModuleList(
-            nn.ConvTranspose3d(c_in + c_skip + extra, c_out, 4, stride=2, padding=1)
-            for c_in, c_skip, c_out in zip(in_channels, skips, out_channels)
+            nn.ConvTranspose3d(c_in + c_skip + extra, c_out, kernel, stride=2,
+                               padding=(kernel - 2) // 2)
+            for i, (c_in, c_skip, c_out) in enumerate(zip(in_channels, skips, out_channels))
+            for kernel in [spec.head_kernel if i == last else 4]
         )
         self.film = None
         if spec.decoder_condition and spec.condition_dim:
