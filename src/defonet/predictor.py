@@ -182,13 +182,6 @@ def observed_top_heights_m(points_m: np.ndarray, grid: GridSpec) -> np.ndarray:
     return heights.reshape(r, r)
 
 
-def points_in_box(points_m: np.ndarray, lower_m, upper_m) -> np.ndarray:
-    from defonet.geometry.depth import inside_box
-
-    inside = inside_box(points_m, np.asarray(lower_m, dtype=float), np.asarray(upper_m, dtype=float))
-    return np.compress(inside, points_m, axis=0)  # ~8x faster than points_m[inside] on (N, 3)
-
-
 def check_roi(roi: Box | Sequence[float] | None) -> tuple[np.ndarray, np.ndarray] | None:
     """ROI as (lower(3,), upper(3,)); accepts a flat [x0 y0 z0 x1 y1 z1] too."""
     if roi is None:
@@ -384,7 +377,7 @@ class Predictor:
     def depth_to_grid(self, depth_m: np.ndarray, camera, roi=None) -> tuple[np.ndarray, np.ndarray]:
         """(the network's input grid, the observed surface points): `depth_to_occupancy`'s own
         steps, with the back-projected points kept for the readout (inside the ROI and grid)."""
-        from defonet.geometry.depth import grid_points_and_occupancy
+        from defonet.geometry.depth import grid_points_and_occupancy, points_in_box
 
         box = check_roi(roi)
         lower, upper = (None, None) if box is None else box

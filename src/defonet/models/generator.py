@@ -164,12 +164,11 @@ class Generator(nn.Module):
         in_channels = [ch[-1]] + out_channels[:-1]
         skips = list(reversed(ch))
         extra = 3 if spec.decoder_coordinates else 0
-        last = len(out_channels) - 1
+        kernels = [4] * (len(out_channels) - 1) + [spec.head_kernel]  # the head's is configurable
         self.decoder = nn.ModuleList(
             nn.ConvTranspose3d(c_in + c_skip + extra, c_out, kernel, stride=2,
                                padding=(kernel - 2) // 2)
-            for i, (c_in, c_skip, c_out) in enumerate(zip(in_channels, skips, out_channels))
-            for kernel in [spec.head_kernel if i == last else 4]
+            for c_in, c_skip, c_out, kernel in zip(in_channels, skips, out_channels, kernels)
         )
         self.film = None
         if spec.decoder_condition and spec.condition_dim:
