@@ -499,11 +499,13 @@ class _TrialContext:
         self.evaluate_report = spec.report is not None
 
     def objective(self, study, trial, n_trials: float) -> float:
-        from optuna_integration import PyTorchLightningPruningCallback
-
+        # The worker first: importing the pruning callback pulls Lightning (~14 s cold), and a
+        # RUNNING trial without a worker is failed by others once older than the grace period.
         self.current, self.last_trial = trial, None
         for key, value in worker_identity().items():
             trial.set_user_attr(key, value)
+        from optuna_integration import PyTorchLightningPruningCallback
+
         if not _has_slot(study, trial, n_trials):
             trial.set_user_attr(SURPLUS_ATTR, True)
             self.current = None
