@@ -208,6 +208,48 @@ def test_the_calibration_spec_equals_its_yaml_block():
     assert all(f.default is dataclasses.MISSING for f in dataclasses.fields(CalibrationSpec))
 
 
+@pytest.mark.parametrize("option", [p.stem for p in sorted((ROOT / "conf" / "sweep").glob("*.yaml"))
+                                    if p.stem != "base"])
+def test_every_sweep_spec_equals_its_yaml_and_holds_no_default_of_its_own(option):
+    """conf/sweep/base.yaml is the one home of the sweep settings' defaults (the heartbeat and the
+    pruner's start-up trials once lived in the dataclasses too, and the pruner's disagreed)."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from defonet.sweeps.spec import PrunerSpec, ReportSpec, SweepSpec, sweep_spec_from_config
+
+    block = OmegaConf.to_container(compose("sweep", [f"sweep={option}"]).sweep, resolve=True)
+    spec = sweep_spec_from_config(block)
+    built = dataclasses.asdict(spec)
+    for key, value in block.items():
+        if key == "params":
+            assert [p.name for p in spec.params] == list(value)
+        elif key == "train_overrides":
+            assert built[key] == tuple(value)
+        elif key == "report" and value is not None:
+            assert built[key] == {**value, "metrics": tuple(value["metrics"])}
+        else:
+            assert built[key] == value, key
+    assert set(built) == set(block)
+    for spec_class in (SweepSpec, PrunerSpec, ReportSpec):
+        assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+                   for f in dataclasses.fields(spec_class)), spec_class.__name__
+
+
+@pytest.mark.parametrize("override, culprit", [
+    ("~sweep.grace_period_s", "sweep: missing key(s) ['grace_period_s']"),
+    ("~sweep.pruner.n_startup_trials", "sweep.pruner: missing key(s) ['n_startup_trials']"),
+    ("sweep.heartbeat_interval_s=fast", "sweep.heartbeat_interval_s='fast' is not an integer"),
+])
+def test_a_missing_or_mistyped_sweep_key_is_one_line(override, culprit):
+    from defonet.sweeps.spec import sweep_spec_from_config
+
+    with pytest.raises(ConfigError) as error:
+        sweep_spec_from_config(compose("sweep", ["sweep=tiny", override]).sweep)
+    assert culprit in str(error.value)
+
+
 @pytest.mark.parametrize("override, culprit", [
     ("~loss.tsdf_band_weight", "loss: missing key(s) ['tsdf_band_weight']"),
     ("~model.generator.decoder_condition", "model.generator: missing key(s) ['decoder_condition']"),

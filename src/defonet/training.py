@@ -38,7 +38,7 @@ from defonet.errors import ConfigError, UserError, one_line
 from defonet.models.checkpoint import atomic_torch_save, save_generator
 from defonet.models.critic import CriticSpec
 from defonet.models.generator import GeneratorSpec
-from defonet.models.icgan import MONITOR, IcGAN
+from defonet.models.icgan import IcGAN
 from defonet.models.settings import CalibrationSpec, LossSpec, OptimSpec, TrainerSpec
 
 GENERATOR_FILE = "generator.pt"
@@ -116,8 +116,7 @@ def validate_config(cfg: DictConfig) -> None:
 
 def monitor_of(cfg: DictConfig) -> tuple[str, str]:
     """(metric, mode) that picks the exported generator; the deflection error by default."""
-    monitor = cfg.get("monitor") or {}
-    return str(monitor.get("metric", MONITOR)), str(monitor.get("mode", "min"))
+    return str(cfg.monitor.metric), str(cfg.monitor.mode)
 
 
 def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
@@ -175,7 +174,7 @@ def _check_fresh_start(cfg: DictConfig, model_dir: Path, resume: Path | None) ->
     """A fresh training would overwrite the exported model at its first validation: refuse
     unless asked to (`overwrite=true`) or resuming (`ckpt_path=last`)."""
     existing = model_dir / GENERATOR_FILE
-    if resume is None and existing.exists() and not bool(cfg.get("overwrite", False)):
+    if resume is None and existing.exists() and not bool(cfg.overwrite):
         raise UserError(f"paths.model_dir={model_dir} already holds a trained model "
                         f"({GENERATOR_FILE}); resume it with ckpt_path=last, or pass "
                         f"overwrite=true to train a new one in its place")
@@ -206,7 +205,7 @@ class GeneratorExport(Callback):
     beats the earlier best, and keeps the history of the epochs before the interruption."""
 
     def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
-                 dataset_hash: str, monitor: str = MONITOR, mode: str = "min"):
+                 dataset_hash: str, monitor: str, mode: str):
         self.model_dir = Path(model_dir)
         self.monitor = monitor
         self.sign = 1.0 if mode == "min" else -1.0  # compare sign * value: lower is better
@@ -383,7 +382,7 @@ def _trainer_kwargs(cfg: DictConfig) -> dict:
 
 def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: bool,
                  parent_run_id: str | None):
-    if not cfg.logger.get("enabled", True):
+    if not cfg.logger.enabled:
         return None
     from defonet.tracking import close_dead_runs, make_logger, run_exists, run_tags
 

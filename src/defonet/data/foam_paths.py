@@ -64,13 +64,13 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
         raise ConfigError(f"dataset.load.forces_per_path must be >= 1, got {per_path}")
     near_fraction = _number(load, "near_edge_fraction", "dataset.load")
     edge_range = _interval(load, "edge_distance_m", "dataset.load")
-    physics = cfg.get("physics") or {}
-    mesh = dict(cfg.get("fem") or {})
-    window_m = float(mesh.get("window_m", WheelOnFoamScene.window_m))
+    physics_model = str(cfg["physics"]["model"])
+    mesh = dict(cfg["fem"])
+    window_m = float(mesh["window_m"])
 
     def scene(material, wheel, thickness_m, contact_x_m, force_n):
         return WheelOnFoamScene(length_m, width_m, thickness_m, material, wheel, force_n,
-                                contact_x_m, physics_model=physics.get("model", "hyperelastic"),
+                                contact_x_m, physics_model=physics_model,
                                 **mesh)
 
     paths: list[dict] = []

@@ -37,8 +37,6 @@ from defonet.models.losses import (
 )
 from defonet.models.settings import LossSpec, OptimSpec
 
-MONITOR = "val/deflection_error_vox"
-
 
 def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Per-sample IoU of boolean grids (B, ...); 1 where both are empty."""

@@ -6,10 +6,9 @@ more processes or machines against one RDB storage to share the work.
 """
 
 from defonet.sweeps.runner import SweepResult, compose_train, run_sweep
-from defonet.sweeps.spec import DEFAULT_METRIC, ParamSpec, SweepSpec, sweep_spec_from_config
+from defonet.sweeps.spec import ParamSpec, SweepSpec, sweep_spec_from_config
 
 __all__ = [
-    "DEFAULT_METRIC",
     "ParamSpec",
     "SweepResult",
     "SweepSpec",
@@ -25,4 +24,4 @@ def sweep_from_overrides(overrides: list[str]) -> tuple[SweepSpec, int]:
     from defonet.config import compose
 
     cfg = compose("sweep", overrides)
-    return sweep_spec_from_config(cfg.sweep), int(cfg.get("worker", 0))
+    return sweep_spec_from_config(cfg.sweep), int(cfg.worker)

@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
-
-#: The validation metric every sweep optimises unless its YAML says otherwise (lower is better).
-DEFAULT_METRIC = "val/deflection_error_vox"
 
 PARAM_KINDS = ("float", "int", "categorical")
 SAMPLERS = ("tpe", "grid", "random")
@@ -91,9 +89,9 @@ def _override_value(value) -> str:
 
 @dataclass(frozen=True)
 class PrunerSpec:
-    kind: str = "median"
-    n_startup_trials: int = 2
-    n_warmup_steps: int = 1
+    kind: str
+    n_startup_trials: int
+    n_warmup_steps: int
 
     def __post_init__(self) -> None:
         if self.kind not in PRUNERS:
@@ -106,40 +104,43 @@ class ReportSpec:
 
     group_by: str
     name: str
-    dir: str = "reports"
-    metrics: tuple[str, ...] = (DEFAULT_METRIC, "test/deflection_error_vox", "test/iou")
+    dir: str
+    metrics: tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class SweepSpec:
+    """Every setting of one sweep; `conf/sweep/base.yaml` is the one home of their defaults
+    (`sweep_spec_from_config` requires every key)."""
+
     name: str
     study_name: str
-    storage: str = "sqlite:///optuna.db"
-    experiment: str | None = None
-    train_config: str = "train"
-    train_conf_dir: str | None = None
-    train_overrides: tuple[str, ...] = ()
-    params: tuple[ParamSpec, ...] = ()
-    sampler: str = "tpe"
-    seed: int = 0
-    n_trials: int | None = 10
-    timeout_s: float | None = None
-    direction: str = "minimize"
-    metric: str = DEFAULT_METRIC
-    pruner: PrunerSpec = field(default_factory=PrunerSpec)
-    output_dir: str = "outputs/sweeps"
-    test_metrics: bool = False
-    report: ReportSpec | None = None
-    tracking_uri: str | None = None
-    mlflow_experiment: str | None = None
-    heartbeat_interval_s: int = 30
-    grace_period_s: int = 120
-    max_retry: int = 2
-    train_fn: str = "defonet.training:train"
-    evaluate_fn: str = "defonet.sweeps.testeval:evaluate_test_split"
+    storage: str
+    experiment: str | None
+    train_config: str
+    train_conf_dir: str | None
+    train_overrides: tuple[str, ...]
+    params: tuple[ParamSpec, ...]
+    sampler: str
+    seed: int
+    n_trials: int | None
+    timeout_s: float | None
+    direction: str
+    metric: str
+    pruner: PrunerSpec
+    output_dir: str
+    test_metrics: bool
+    report: ReportSpec | None
+    tracking_uri: str | None
+    mlflow_experiment: str | None
+    heartbeat_interval_s: int
+    grace_period_s: int
+    max_retry: int
+    train_fn: str
+    evaluate_fn: str
     #: check = refuse to join a study started with another search space or trial config;
     #: force = join it anyway
-    resume: str = "check"
+    resume: str
 
     def __post_init__(self) -> None:
         if not self.study_name or not str(self.study_name).strip():
@@ -201,38 +202,19 @@ def _params_from(raw) -> tuple[ParamSpec, ...]:
     return tuple(params)
 
 
-_KNOWN_KEYS = {
-    "name", "study_name", "storage", "experiment", "train_config", "train_conf_dir",
-    "train_overrides", "params", "sampler", "seed", "n_trials", "timeout_s", "direction", "metric",
-    "pruner", "output_dir", "test_metrics", "report", "tracking_uri", "mlflow_experiment",
-    "heartbeat_interval_s", "grace_period_s", "max_retry", "train_fn", "evaluate_fn", "resume",
-}
-
-
 def sweep_spec_from_config(cfg: DictConfig | Mapping) -> SweepSpec:
-    """Build a `SweepSpec` from the `sweep` node of `conf/sweep.yaml`; bad values → ConfigError."""
+    """Build a `SweepSpec` from the `sweep` node of `conf/sweep.yaml`; a missing, unknown or
+    mistyped key, or a bad value, is one ConfigError naming it."""
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    unknown = set(raw) - _KNOWN_KEYS
-    if unknown:
-        raise ConfigError(f"sweep.{sorted(unknown)[0]} is not a sweep setting")
-    try:
-        pruner = PrunerSpec(**(raw.get("pruner") or {}))
-        report = raw.get("report")
-        report = None if not report else ReportSpec(
-            group_by=str(report["group_by"]), name=str(report.get("name", "ablation")),
-            dir=str(report.get("dir", "reports")),
-            metrics=tuple(report.get("metrics", ReportSpec.metrics)),
-        )
-    except (TypeError, KeyError) as exc:
-        raise ConfigError(f"sweep.pruner/report is malformed: {exc}") from None
+    if not isinstance(raw.get("pruner"), Mapping):
+        raise ConfigError("sweep.pruner must be a mapping with kind, n_startup_trials, n_warmup_steps")
+    pruner = spec_from_mapping(PrunerSpec, raw["pruner"], "sweep.pruner")
+    report = raw.get("report")
+    if report is not None and not isinstance(report, Mapping):
+        raise ConfigError("sweep.report must be null or a mapping with group_by, name, dir, metrics")
+    report = None if report is None else spec_from_mapping(ReportSpec, report, "sweep.report")
     values = {k: v for k, v in raw.items() if k not in ("params", "pruner", "report")}
-    values["train_overrides"] = tuple(str(o) for o in (values.get("train_overrides") or ()))
-    values.setdefault("name", values.get("study_name", "sweep"))
-    for key in ("seed", "heartbeat_interval_s", "grace_period_s", "max_retry"):
-        if key in values and values[key] is not None:
-            values[key] = int(values[key])
-    if values.get("n_trials") is not None:
-        values["n_trials"] = int(values["n_trials"])
     if values.get("train_conf_dir") is not None:
         values["train_conf_dir"] = str(Path(values["train_conf_dir"]))
-    return SweepSpec(params=_params_from(raw.get("params")), pruner=pruner, report=report, **values)
+    return spec_from_mapping(SweepSpec, values, "sweep", params=_params_from(raw.get("params")),
+                             pruner=pruner, report=report)
