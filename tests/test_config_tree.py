@@ -114,6 +114,17 @@ def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch
     ("data.batch_size=0", "data.batch_size"),
     ("monitor.mode=lowest", "monitor.mode"),
     ("monitor.metric=train/iou", "monitor.metric"),
+    # a spec key missing, unknown or mistyped (the YAML is the one home of each default)
+    ("~loss.tsdf_band_weight", "loss: missing key(s) ['tsdf_band_weight']"),
+    ("~model.generator.decoder_condition", "model.generator: missing key(s) ['decoder_condition']"),
+    ("++loss.tsdf_band_wieght=3", "loss: unknown key(s) ['tsdf_band_wieght']"),
+    ("loss.critic_steps=1.5", "loss.critic_steps=1.5 is not an integer"),
+    ("model.generator.tsdf_head=3", "model.generator.tsdf_head=3 is not true or false"),
+    ("optim.critic_lr=fast", "optim.critic_lr='fast' is not a number"),
+    ("calibration.alpha=1.5", "calibration.alpha=1.5 must lie in (0, 1)"),
+    ("calibration.split=test", "calibration.split='test' must be a held-out split other than"),
+    ("calibration.split=train", "calibration.split='train' is the training split"),
+    ("calibration.score=vibes", "calibration.score='vibes' is not one of"),
 ])
 def test_bad_values_fail_in_one_line_naming_the_culprit(override, culprit):
     cfg = compose("train", ["+experiment=bridge", override])
@@ -247,25 +258,6 @@ def test_a_missing_or_mistyped_sweep_key_is_one_line(override, culprit):
 
     with pytest.raises(ConfigError) as error:
         sweep_spec_from_config(compose("sweep", ["sweep=tiny", override]).sweep)
-    assert culprit in str(error.value)
-
-
-@pytest.mark.parametrize("override, culprit", [
-    ("~loss.tsdf_band_weight", "loss: missing key(s) ['tsdf_band_weight']"),
-    ("~model.generator.decoder_condition", "model.generator: missing key(s) ['decoder_condition']"),
-    ("++loss.tsdf_band_wieght=3", "loss: unknown key(s) ['tsdf_band_wieght']"),
-    ("loss.critic_steps=1.5", "loss.critic_steps=1.5 is not an integer"),
-    ("model.generator.tsdf_head=3", "model.generator.tsdf_head=3 is not true or false"),
-    ("optim.critic_lr=fast", "optim.critic_lr='fast' is not a number"),
-    ("calibration.alpha=1.5", "calibration.alpha=1.5 must lie in (0, 1)"),
-    ("calibration.split=test", "calibration.split='test' must be a held-out split other than"),
-    ("calibration.split=train", "calibration.split='train' is the training split"),
-    ("calibration.score=vibes", "calibration.score='vibes' is not one of"),
-])
-def test_a_missing_unknown_or_mistyped_spec_key_is_one_line(override, culprit):
-    cfg = compose("train", ["+experiment=bridge", override])
-    with pytest.raises(ConfigError) as error:
-        validate_config(cfg)
     assert culprit in str(error.value)
 
 
