@@ -19,7 +19,7 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install -q -e ".[train,dev,export]"
+	$(BIN)/python -m pip install -q -e ".[train,dev,export,cluster]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -490,8 +490,11 @@ def _run_parallel(paths, grid, view, truncation, record_timings, n_jobs, progres
         results = (simulate_path(p, grid, view, truncation, record_timings) for p in paths)
     else:
         from joblib import Parallel, delayed
+        from joblib.parallel import get_active_backend
 
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(
+        # Stream results as they come where the backend can (loky, dask); Ray's cannot.
+        streams = getattr(get_active_backend()[0], "supports_return_generator", False)
+        results = Parallel(n_jobs=n_jobs, return_as="generator" if streams else "list")(
             delayed(simulate_path)(p, grid, view, truncation, record_timings) for p in paths)
     if not progress:
         for batch in results:
@@ -591,25 +594,15 @@ def simulate_from_config(cfg) -> Path:
     out = _get(plain, "out", "simulate")
     if not out:
         raise ConfigError("out is empty: name the dataset folder to write (out=data/datasets/x)")
-    from joblib import parallel_config
+    from defonet.data.cluster import fem_backend
 
-    # A cluster runs the FEM through joblib's own backends (dask, ray) registered by those
-    # packages; nothing here schedules work itself.
-    backend = _get(plain, "joblib_backend", "simulate")
-    if backend:
-        from joblib.parallel import BACKENDS
-
-        if backend not in BACKENDS:
-            raise ConfigError(f"joblib_backend={backend!r} is not registered (known: "
-                              f"{', '.join(sorted(BACKENDS))}; dask/ray need their package)")
-    with parallel_config(backend=backend) if backend else _no_context():
+    n_jobs = int(_get(plain, "n_jobs", "simulate"))
+    with fem_backend(_get(plain, "joblib_backend", "simulate"),
+                     _get(plain, "cluster_address", "simulate"), n_jobs,
+                     float(_get(plain, "cluster_connect_timeout_s", "simulate"))):
         return simulate_dataset(dataset_cfg, out, int(_get(plain, "seed", "simulate")),
-                                n_jobs=int(_get(plain, "n_jobs", "simulate")),
+                                n_jobs=n_jobs,
                                 overwrite=bool(_get(plain, "overwrite", "simulate")),
                                 progress=bool(_get(plain, "progress", "simulate")))
 
 
-def _no_context():
-    from contextlib import nullcontext
-
-    return nullcontext()
