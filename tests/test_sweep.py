@@ -199,6 +199,8 @@ def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_b
     ("sweep.params.alpha.override=loss.nope", "loss.nope"),
     ("sweep.n_trials=0", "sweep.n_trials"),
     ("sweep.storage=nosuchdb://x", "sweep.storage"),
+    ("sweep.storage=journal:///no/such/folder/optuna.journal", "does not exist"),
+    ("sweep.storage=journal://host/optuna.journal", "a journal is a local file"),
 ])
 def test_bad_sweep_settings_fail_early_naming_the_culprit(stores, override, culprit):
     with pytest.raises(ConfigError, match=culprit.replace(".", r"\.")) as info:

@@ -1,5 +1,6 @@
-"""Sweep workers as separate processes (`python src/sweep.py`): two workers share one study, a
-killed worker's trial is failed and re-run on resume, and a bad setting is one line + exit 2."""
+"""Sweep workers as separate processes (`python src/sweep.py`): two workers share one study (an
+sqlite database or an Optuna journal file), a killed worker's trial is failed and re-run on
+resume, and a bad setting is one line + exit 2."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import time
 from pathlib import Path
 
 import optuna
+import pytest
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
@@ -20,8 +22,26 @@ ROOT = Path(__file__).resolve().parents[1]
 SWEEP = [sys.executable, str(ROOT / "src" / "sweep.py")]
 
 
-def overrides(tmp_path, conf, n_trials, *extra) -> list[str]:
-    return ["sweep=tiny", f"sweep.storage=sqlite:///{tmp_path / 'optuna.db'}",
+#: the storages a study's workers can share without a server
+STORAGES = {"sqlite": "sqlite:///{folder}/optuna.db", "journal": "journal://{folder}/optuna.journal"}
+
+
+def storage_url(kind: str, folder: Path) -> str:
+    return STORAGES[kind].format(folder=folder)
+
+
+def open_storage(url: str):
+    """What Optuna opens for `url` (a journal is not a URL Optuna parses itself)."""
+    if url.startswith("journal:"):
+        from optuna.storages import JournalStorage
+        from optuna.storages.journal import JournalFileBackend
+
+        return JournalStorage(JournalFileBackend(url.removeprefix("journal://")))
+    return url
+
+
+def overrides(tmp_path, conf, n_trials, *extra, storage_kind="sqlite") -> list[str]:
+    return ["sweep=tiny", f"sweep.storage={storage_url(storage_kind, tmp_path)}",
             f"sweep.train_conf_dir={conf}", f"sweep.train_fn={FAKE_TRAIN_FN}",
             f"sweep.output_dir={tmp_path / 'out'}", "sweep.experiment=null",
             f"sweep.n_trials={n_trials}", "sweep.heartbeat_interval_s=5",
@@ -37,13 +57,15 @@ def study_runs(client, study_name):
     return parents, children
 
 
-def test_two_workers_finish_the_requested_trials_together_without_duplicates(tmp_path):
-    """A worker process and this process share one sqlite study of 6 trials."""
+@pytest.mark.parametrize("storage_kind", sorted(STORAGES))
+def test_two_workers_finish_the_requested_trials_together_without_duplicates(tmp_path,
+                                                                             storage_kind):
+    """A worker process and this process share one study of 6 trials."""
     tracking_uri = fresh_tracking_uri(tmp_path)
     conf = write_fake_conf(tmp_path, tracking_uri, sleep_s=0.15)
-    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = open_storage(storage_url(storage_kind, tmp_path))
     MlflowClient(tracking_uri).search_experiments()  # create the store's tables once, up front
-    args = overrides(tmp_path, conf, 6, "sweep.train_overrides=[]")
+    args = overrides(tmp_path, conf, 6, "sweep.train_overrides=[]", storage_kind=storage_kind)
     other = subprocess.Popen(SWEEP + args + ["worker=1"], cwd=tmp_path, env=subprocess_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -91,14 +113,17 @@ def wait_for(condition, message, timeout_s=90.0):
     raise AssertionError(message)
 
 
-def test_a_killed_worker_is_resumed_with_its_trial_failed_and_rerun(tmp_path):
+@pytest.mark.parametrize("storage_kind", sorted(STORAGES))
+def test_a_killed_worker_is_resumed_with_its_trial_failed_and_rerun(tmp_path, storage_kind):
     """What `kill -9` leaves behind (a RUNNING trial of a dead pid with a RUNNING child run,
-    the same state a real SIGKILL of a worker process leaves) is failed and re-run."""
+    the same state a real SIGKILL of a worker process leaves) is failed and re-run: on a
+    journal too, which keeps no heartbeats (the dead pid is what tells)."""
     tracking_uri = fresh_tracking_uri(tmp_path)
     conf = write_fake_conf(tmp_path, tracking_uri)
-    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = open_storage(storage_url(storage_kind, tmp_path))
     no_pruning = ("sweep.train_overrides=[]", "sweep.pruner.kind=none")
-    spec, _ = sweep_from_overrides(overrides(tmp_path, conf, 1, *no_pruning))
+    spec, _ = sweep_from_overrides(overrides(tmp_path, conf, 1, *no_pruning,
+                                             storage_kind=storage_kind))
     run_sweep(spec)  # one complete trial, and the study's parent run
     study = optuna.load_study(study_name="tiny", storage=storage)
     parent_id = study.user_attrs["mlflow_parent_run_id"]
@@ -114,7 +139,8 @@ def test_a_killed_worker_is_resumed_with_its_trial_failed_and_rerun(tmp_path):
                        "mlflow_run_id": orphan.info.run_id}.items():
         trial.set_user_attr(key, value)
 
-    spec, _ = sweep_from_overrides(overrides(tmp_path, conf, 3, *no_pruning))
+    spec, _ = sweep_from_overrides(overrides(tmp_path, conf, 3, *no_pruning,
+                                             storage_kind=storage_kind))
     result = run_sweep(spec)
     trials = optuna.load_study(study_name="tiny", storage=storage).trials
     assert trials[1].state == TrialState.FAIL and trials[1].user_attrs["killed"]

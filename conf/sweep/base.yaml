@@ -3,7 +3,8 @@
 name: base
 experiment: bridge                    # the train experiment every trial starts from (+experiment=)
 study_name: ${.name}-${.experiment}
-storage: sqlite:///optuna.db          # any SQLAlchemy URL (postgresql://, mysql://) for many hosts
+storage: sqlite:///optuna.db          # any SQLAlchemy URL (postgresql://, mysql://) for many hosts,
+                                      #   or journal:<file> (Optuna journal, one host, no database)
 sampler: tpe                          # tpe | random | grid
 seed: 0
 n_trials: 10

@@ -1,13 +1,14 @@
 """Drive an Optuna study directly (not the Hydra sweeper, which pins optuna < 3).
 
 One call of `run_sweep` is one worker. Any number of workers, on one machine or many, share a
-study through its RDB storage (`sqlite:///optuna.db` by default); together they run exactly
+study through its RDB storage (`sqlite:///optuna.db` by default; or an Optuna journal file,
+`journal:<path>`, for processes on one host); together they run exactly
 `n_trials` counted trials:
 - counted = complete + pruned + running + failed-and-not-retried; before each trial a worker
   stops if the count is reached, and a worker that lost the race for the last slot (its new
   trial's number is not among the first `n_trials` counted) gives the slot back at once;
 - a killed worker's trial is failed on the next start (its pid is gone on this host, or its
-  Optuna heartbeat went stale elsewhere) and re-enqueued with the same parameters, so a rerun
+  Optuna heartbeat went stale elsewhere: RDB storages only) and re-enqueued with the same parameters, so a rerun
   of the same command resumes the study where it stopped.
 Each trial composes the train config (experiment + sweep overrides + the trial's suggestions)
 and calls the same `train` function `src/train.py` uses.
@@ -130,9 +131,13 @@ def tracking_settings(spec: SweepSpec, probe: DictConfig) -> tuple[str, str, lis
 # the study
 
 def make_storage(spec: SweepSpec, attempts: int = 5):
-    """The study's RDB storage, with heartbeats so a dead worker's trial is failed and retried.
+    """The study's storage: an RDB (with heartbeats, so a dead worker's trial on another host is
+    failed and retried), or an Optuna journal file (`journal:<path>`, for worker processes on
+    one host without a database; a dead worker there is found by its recorded pid).
 
-    Workers starting together may race to create the schema; the loser retries."""
+    Workers starting together may race to create an RDB schema; the loser retries."""
+    if spec.storage.startswith(JOURNAL_PREFIX):
+        return _journal_storage(spec.storage)
     import warnings
 
     from optuna.exceptions import ExperimentalWarning
@@ -163,6 +168,39 @@ def make_storage(spec: SweepSpec, attempts: int = 5):
                 f"sweep.storage={redact_credentials(spec.storage)!r}: {one_line(exc)[:300]}"
             ) from None
     raise AssertionError("unreachable")
+
+
+#: `journal:optuna.journal` (relative to the working folder) or `journal:///abs/path`
+JOURNAL_PREFIX = "journal:"
+
+
+def journal_path(storage: str) -> Path:
+    """The file a `journal:` storage names."""
+    rest = storage[len(JOURNAL_PREFIX):]
+    if rest.startswith("///"):
+        rest = rest[2:]
+    elif rest.startswith("//"):
+        raise ConfigError(f"sweep.storage={storage!r}: a journal is a local file "
+                          "(journal:relative/path or journal:///absolute/path)")
+    if not rest.strip():
+        raise ConfigError(f"sweep.storage={storage!r} names no journal file")
+    return Path(rest)
+
+
+def _journal_storage(storage: str):
+    """Optuna's journal file: appends under a file lock, so worker processes on one host (or on
+    a shared filesystem with working locks) share it; Optuna keeps no heartbeats in it."""
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+
+    path = journal_path(storage)
+    if not path.parent.is_dir():
+        raise ConfigError(f"sweep.storage={storage!r}: folder {path.parent} does not exist")
+    try:
+        # an open(O_EXCL) lock file: works where symlinks do not (some network filesystems)
+        return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path))))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"sweep.storage={storage!r}: {one_line(exc)[:300]}") from None
 
 
 def _build_optuna_store(uri: str) -> None:
