@@ -92,14 +92,43 @@ def test_deflection_error_of_a_shifted_surface_is_the_shift():
     binary = predicted < 0.5
     fem_max_m = float(sag.max())
     fem_x_m = float(x[np.argmax(sag)])
-    scored = metrics.score_grid(predicted, binary, undeformed, target, target < 0.5, grid,
-                                "tsdf", fem_max_m, fem_x_m)
+    observed = np.zeros(binary.shape, bool)
+    scored = metrics.score_grid(predicted, binary, undeformed, target, target < 0.5, observed,
+                                grid, "tsdf", fem_max_m, fem_x_m)
     assert scored.deflection_error_vs_target_m == pytest.approx(extra_m, abs=1e-4)
     assert scored.deflection_error_m == pytest.approx(extra_m, abs=1e-4)
     assert scored.deflection_error_vox == pytest.approx(extra_m / grid.pitch_m, abs=1e-2)
     assert scored.location_error_m <= grid.pitch_m
     profile = metrics.deflection_profile_m(undeformed, target, grid, "tsdf")
     np.testing.assert_allclose(profile, sag, atol=1e-4)
+
+
+def test_unseen_iou_scores_only_what_the_view_did_not_observe():
+    truth = np.zeros((12, 12, 12), bool)
+    truth[2:10, 2:10, 2:6] = True              # a block; the view sees its top layer only
+    observed = np.zeros_like(truth)
+    observed[2:10, 2:10, 5] = True
+    wrong_top = truth.copy()
+    wrong_top[2:10, 2:10, 4:6] = False          # the seen top (and the layer under it) missing
+    assert metrics.unseen_iou(wrong_top, truth, observed) == 1.0  # nothing unseen is wrong
+    assert metrics.iou(wrong_top, truth) == pytest.approx(0.5)
+    hollow = truth.copy()
+    hollow[2:10, 2:10, 2:4] = False             # the unseen underside missing
+    assert metrics.unseen_iou(hollow, truth, observed) == 0.0
+    assert metrics.iou(hollow, truth) == pytest.approx(0.5)
+    assert metrics.unseen_mask(observed)[5, 5, 3] and not metrics.unseen_mask(observed)[5, 5, 4]
+
+
+def test_surface_ratio_is_one_for_the_truth_and_grows_with_raggedness():
+    truth = np.zeros((12, 12, 12), bool)
+    truth[2:10, 2:10, 2:6] = True
+    assert metrics.exposed_faces(truth) == 2 * (8 * 8 + 8 * 4 + 8 * 4)  # a box's area in faces
+    assert metrics.surface_ratio(truth, truth) == 1.0
+    ragged = truth.copy()
+    ragged[2:10:2, 2:10:2, 5] = False           # pits in the top
+    ragged[0, 0, 0] = True                      # and a floater
+    assert metrics.surface_ratio(ragged, truth) > 1.1
+    assert np.isnan(metrics.surface_ratio(truth, np.zeros_like(truth)))
 
 
 def test_summarise_ignores_undefined_values_and_counts_them():

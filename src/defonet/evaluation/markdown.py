@@ -46,12 +46,15 @@ def _method_order(names) -> list[str]:
 
 def methods_markdown(metrics_json: dict) -> list[str]:
     methods = metrics_json.get("methods", {})
-    lines = ["| method | IoU | Chamfer (mm) | defl. err vs FEM (vox) | (cm) | vs target (vox) "
-             "| location err (cm) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| method | IoU | unseen IoU | surface ratio | Chamfer (mm) | defl. err vs FEM (vox) "
+             "| (cm) | vs target (vox) | location err (cm) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in _method_order(methods):
         s = methods[name]
         lines.append(
-            f"| {name} | {_fmt(s.get('iou_mean'), 3)} | {_fmt(scale(s.get('chamfer_m_mean'), 1e3))} "
+            f"| {name} | {_fmt(s.get('iou_mean'), 3)} | {_fmt(s.get('unseen_iou_mean'), 3)} "
+            f"| {_fmt(s.get('surface_ratio_mean'), 2)} "
+            f"| {_fmt(scale(s.get('chamfer_m_mean'), 1e3))} "
             f"| {_fmt(s.get('deflection_error_vox_mean'))} "
             f"| {_fmt(scale(s.get('deflection_error_m_mean'), 100))} "
             f"| {_fmt(s.get('deflection_error_vs_target_vox_mean'))} "
@@ -216,6 +219,7 @@ def experiment_markdown(metrics_json: dict) -> str:
         f"cm/voxel. Profile `{metrics_json.get('profile')}`; {env.get('platform')}, "
         f"{env.get('cpu') or str(env.get('cpu_count')) + ' CPUs'}, torch {env.get('torch')}.", "",
         f"- {metrics_json['binary_rule']}.", f"- {metrics_json['chamfer_rule']}.",
+        *([f"- {metrics_json['realism_rule']}."] if metrics_json.get("realism_rule") else []),
         "- Deflection errors are |predicted − FEM continuous max deflection|; `vs target` compares "
         "with the target grid's own readout; `target_grid` is that readout vs the FEM (the bound "
         "no model trained on these grids can beat).", "",

@@ -12,6 +12,12 @@ Definitions (stated in every report):
   target grid's own readout, which bounds what any model trained on these grids can reach.
 - Chamfer distance: the mean of the two directed mean nearest-neighbour distances between the
   surface voxel centres (occupied voxels with an empty 6-neighbour), in metres.
+- Realism, where an adversarial term should help if anywhere (the depth view leaves most of
+  the body unseen and a blurry or ragged shape still reads the right sag):
+  - unseen IoU: the IoU restricted to voxels more than one voxel (26-neighbourhood) from every
+    voxel the depth view observed — the underside and far side the network must imagine;
+  - surface ratio: exposed voxel faces of the prediction over those of the target; 1 is as
+    smooth as the FEM body, above 1 ragged (holes, floaters, a stepped top), below 1 too blunt.
 """
 
 from __future__ import annotations
@@ -28,6 +34,10 @@ BINARY_RULE = (
     "the dataset's conservative binary grid (a voxel is occupied if the body overlaps it at all)"
 )
 CHAMFER_RULE = "Chamfer: mean of both directed mean nearest distances between surface voxel centres"
+REALISM_RULE = (
+    "unseen IoU: IoU over voxels more than one voxel from every observed input voxel; surface "
+    "ratio: exposed voxel faces of the prediction / of the target (1 = as smooth as the truth)"
+)
 
 
 def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
@@ -38,6 +48,33 @@ def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
     if union == 0:
         return 1.0
     return float(np.count_nonzero(predicted & truth) / union)
+
+
+def unseen_mask(observed: np.ndarray) -> np.ndarray:
+    """Voxels more than one voxel (26-neighbourhood) from every observed voxel."""
+    from scipy.ndimage import binary_dilation
+
+    near = binary_dilation(np.asarray(observed, dtype=bool), structure=np.ones((3, 3, 3), bool))
+    return ~near
+
+
+def unseen_iou(predicted: np.ndarray, truth: np.ndarray, observed: np.ndarray) -> float:
+    """IoU of the part of the body the depth view did not see (see `unseen_mask`)."""
+    unseen = unseen_mask(observed)
+    return iou(np.asarray(predicted, dtype=bool) & unseen, np.asarray(truth, dtype=bool) & unseen)
+
+
+def exposed_faces(binary: np.ndarray) -> int:
+    """Faces between an occupied voxel and an empty one (the grid's outside counts as empty):
+    the voxel body's surface area in face units."""
+    padded = np.pad(np.asarray(binary, dtype=bool), 1, constant_values=False)
+    return int(sum(np.count_nonzero(np.diff(padded, axis=axis)) for axis in range(3)))
+
+
+def surface_ratio(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """Exposed faces of the prediction over the truth's (NaN for an empty truth)."""
+    faces_truth = exposed_faces(truth)
+    return exposed_faces(predicted) / faces_truth if faces_truth else math.nan
 
 
 def surface_voxels(binary: np.ndarray) -> np.ndarray:
@@ -106,6 +143,8 @@ class SampleMetrics:
 
     iou: float
     chamfer_m: float
+    unseen_iou: float
+    surface_ratio: float
     predicted_max_deflection_m: float
     predicted_max_x_m: float
     target_max_deflection_m: float
@@ -139,9 +178,11 @@ def deflection_scores(predicted_max_m: float, predicted_x_m: float, target_max_m
 
 def score_grid(predicted_values: np.ndarray, predicted_binary: np.ndarray,
                undeformed_values: np.ndarray, target_values: np.ndarray,
-               target_binary: np.ndarray, grid: GridSpec, kind: str, fem_max_m: float,
-               fem_x_m: float, target_reading: DeflectionReading | None = None) -> SampleMetrics:
-    """Score one predicted grid. `*_values` are TSDFs or fractions, matching `kind`."""
+               target_binary: np.ndarray, observed: np.ndarray, grid: GridSpec, kind: str,
+               fem_max_m: float, fem_x_m: float,
+               target_reading: DeflectionReading | None = None) -> SampleMetrics:
+    """Score one predicted grid. `*_values` are TSDFs or fractions, matching `kind`;
+    `observed` is the input grid (what the depth view saw)."""
     reading = read_max_deflection(undeformed_values, predicted_values, grid, kind)
     if target_reading is None:
         target_reading = read_max_deflection(undeformed_values, target_values, grid, kind)
@@ -150,6 +191,8 @@ def score_grid(predicted_values: np.ndarray, predicted_binary: np.ndarray,
     return SampleMetrics(
         iou=iou(predicted_binary, target_binary),
         chamfer_m=chamfer_distance_m(predicted_binary, target_binary, grid),
+        unseen_iou=unseen_iou(predicted_binary, target_binary, observed),
+        surface_ratio=surface_ratio(predicted_binary, target_binary),
         predicted_max_deflection_m=reading.max_m,
         predicted_max_x_m=reading.x_m,
         target_max_deflection_m=target_reading.max_m,

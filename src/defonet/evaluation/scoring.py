@@ -14,8 +14,9 @@ from defonet.data.dataset import Dataset
 from defonet.errors import DataError
 from defonet.evaluation import baselines, metrics
 
-GRID_KEYS = ("iou", "chamfer_m", "deflection_error_m", "deflection_error_vox",
-             "deflection_error_vs_target_m", "deflection_error_vs_target_vox", "location_error_m")
+GRID_KEYS = ("iou", "chamfer_m", "unseen_iou", "surface_ratio", "deflection_error_m",
+             "deflection_error_vox", "deflection_error_vs_target_m",
+             "deflection_error_vs_target_vox", "location_error_m")
 DEFLECTION_KEYS = ("deflection_error_m", "deflection_error_vox", "deflection_error_vs_target_m",
                    "deflection_error_vs_target_vox", "location_error_m")
 
@@ -150,8 +151,8 @@ def _score_sample(result: Evaluation, entry: dict, arrays: dict, methods, output
         values = outputs[method.name]
         binary = np.asarray(method.occupancy(values), dtype=bool)
         scored = metrics.score_grid(values, binary, m_undeformed, m_target,
-                                    arrays["target_binary"], grid, method.readout_kind,
-                                    fem_max_m, fem_x_m).to_dict()
+                                    arrays["target_binary"], arrays["input"], grid,
+                                    method.readout_kind, fem_max_m, fem_x_m).to_dict()
         add(method.name, scored, scored["predicted_max_deflection_m"])
         if len(result.profiles) < n_profiles:
             method_profiles[method.name] = metrics.deflection_profile_m(
@@ -161,8 +162,8 @@ def _score_sample(result: Evaluation, entry: dict, arrays: dict, methods, output
                                    "prediction": binary, "truth": arrays["target_binary"]})
     still_values, still_binary = baselines.no_deformation_grids(arrays, kind)
     still = metrics.score_grid(still_values, still_binary, undeformed, target,
-                               arrays["target_binary"], grid, kind, fem_max_m, fem_x_m,
-                               target_reading).to_dict()
+                               arrays["target_binary"], arrays["input"], grid, kind, fem_max_m,
+                               fem_x_m, target_reading).to_dict()
     add("no_deformation", still, still["predicted_max_deflection_m"])
     if baselines.has_beam_geometry(meta):  # the beam applies to bridges only
         beam = baselines.euler_bernoulli_prediction(meta)
