@@ -23,10 +23,6 @@ PROFILE_COLUMNS = ("case", "x_m", "predicted_m", "fem_m", "target_m", "no_deform
 MAX_RENDER_POINTS = 6000
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    outputs.write_bytes_atomic(path, data)
-
-
 def _pyplot():
     import matplotlib
 
@@ -40,7 +36,7 @@ def _save_figure(figure, path: Path) -> None:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=90, bbox_inches="tight")
     _pyplot().close(figure)
-    write_atomic(path, buffer.getvalue())
+    outputs.write_bytes_atomic(path, buffer.getvalue())
 
 
 def _csv_value(value) -> str:
@@ -71,11 +67,11 @@ def write_profiles_csv(path: Path, profiles: list[dict], per_case_dir: Path | No
     With `per_case_dir`, every case also gets its own `<sample>.csv` there, without the case
     column: a folder DVC plots draws as one curve set per file.
     """
-    write_atomic(path, _profiles_csv_bytes(profiles))
+    outputs.write_bytes_atomic(path, _profiles_csv_bytes(profiles))
     if per_case_dir is not None:
         for profile in profiles:
             name = "".join(c if c.isalnum() or c in "-_" else "_" for c in profile["sample"])
-            write_atomic(per_case_dir / f"{name}.csv", _profiles_csv_bytes([profile], False))
+            outputs.write_bytes_atomic(per_case_dir / f"{name}.csv", _profiles_csv_bytes([profile], False))
 
 
 def plot_profiles(path: Path, profiles: list[dict], max_cases: int = 12) -> None:

@@ -168,12 +168,12 @@ def write_report_folder(out_dir: Path, metrics_json: dict, result: Evaluation, g
             written.append("plots/training_curves.png")
         metrics_json["plots"] = written
         rows = [r for rs in result.rows.values() for r in rs]
-        plots.write_atomic(staging / "per_sample.json", _json_bytes({"rows": rows}))
-        plots.write_atomic(staging / "metrics.json", _json_bytes(metrics_json))
-        plots.write_atomic(staging / "summary.md", experiment_markdown(
+        outputs.write_bytes_atomic(staging / "per_sample.json", _json_bytes({"rows": rows}))
+        outputs.write_bytes_atomic(staging / "metrics.json", _json_bytes(metrics_json))
+        outputs.write_bytes_atomic(staging / "summary.md", experiment_markdown(
             json_safe(metrics_json)).encode())
         if config_yaml is not None:
-            plots.write_atomic(staging / "config.yaml", config_yaml.encode())
+            outputs.write_bytes_atomic(staging / "config.yaml", config_yaml.encode())
 
 
 def _config_yaml(cfg) -> str | None:
@@ -227,5 +227,5 @@ def write_summary(eval_root: str | Path = "reports/eval",
     recorded = next((m["environment"] for m in experiments.values() if m.get("environment")), None)
     text = summary_markdown(experiments, recorded or environment_info(), profile)
     out_path = Path(out_path)
-    plots.write_atomic(out_path, text.encode())
+    outputs.write_bytes_atomic(out_path, text.encode())
     return out_path

@@ -170,10 +170,6 @@ def ablation_chart(report: dict, path: Path) -> None:
         plt.close(fig)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    outputs.write_text_atomic(path, text)
-
-
 def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, parent_id: str) -> dict:
     """Aggregate, write json/md/png under `spec.report.dir`, log them and the means on the parent."""
     assert spec.report is not None
@@ -194,8 +190,8 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     json_path = folder / f"{spec.report.name}.json"
     md_path = folder / f"{spec.report.name}.md"
     png_path = folder / f"{spec.report.name}.png"
-    _write_atomic(json_path, json.dumps(report, indent=1, sort_keys=True) + "\n")
-    _write_atomic(md_path, ablation_markdown(report))
+    outputs.write_text_atomic(json_path, json.dumps(report, indent=1, sort_keys=True) + "\n")
+    outputs.write_text_atomic(md_path, ablation_markdown(report))
     ablation_chart(report, png_path)
     for path in (json_path, md_path, png_path):
         tracking.log_file_artifact(client, parent_id, path)
