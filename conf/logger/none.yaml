@@ -5,3 +5,6 @@ artifact_location: null
 experiment_name: null
 run_name: null
 register_model: false
+http_max_retries: null
+http_backoff_factor_s: null
+http_timeout_s: null

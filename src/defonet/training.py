@@ -109,6 +109,10 @@ def validate_config(cfg: DictConfig) -> None:
     CriticSpec.from_config(model_dict, condition_dim=0, in_channels=2)
     if not cfg.data.get("path"):
         raise ConfigError("data.path is not set (which dataset to train on?)")
+    if cfg.logger.enabled:
+        from defonet.tracking.remote import HttpSettings
+
+        HttpSettings.from_logger(cfg.logger)  # checks the logger.http_* values
     metric, mode = monitor_of(cfg)
     require(metric.startswith("val/"), f"monitor.metric={metric!r} must be a val/ metric")
     require(mode in MONITOR_MODES, f"monitor.mode={mode!r} is not one of {list(MONITOR_MODES)}")
@@ -385,8 +389,11 @@ def _make_logger(cfg: DictConfig, model_dir: Path, dataset_hash: str, resuming: 
     if not cfg.logger.enabled:
         return None
     from defonet.tracking import close_dead_runs, make_logger, run_exists, run_tags
+    from defonet.tracking.remote import HttpSettings
 
     uri = str(cfg.logger.tracking_uri)
+    # Before the first request: how long a tracking server may stay silent, retries included.
+    HttpSettings.from_logger(cfg.logger).apply()
     run_id_file = model_dir / RUN_ID_FILE
     run_id = None
     if resuming and run_id_file.is_file():

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet.tracking.processes import HOST_TAG, PID_TAG, pid_alive, worker_identity  # noqa: F401
+from defonet.tracking.remote import TrackingUnreachable
 from defonet.tracking.stores import ensure_mlflow_store, mlflow_client
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
@@ -118,17 +119,20 @@ def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = 
     return closed
 
 
-def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str | Path,
+def make_logger(tracking_uri: str, experiment_name: str, artifact_location: str | Path | None,
                 tags: Mapping[str, str], run_name: str | None = None, run_id: str | None = None):
-    from lightning.pytorch.loggers import MLFlowLogger
+    """Lightning's MLflow logger on `tracking_uri`. `artifact_location` applies to an experiment
+    it creates; None leaves it to the store (a tracking server's own artifact root, which it
+    serves to every client, where a local folder would be this machine's alone)."""
+    from defonet.tracking.logger import ReachableMLFlowLogger
 
     ensure_mlflow_store(tracking_uri)
-    return MLFlowLogger(
+    return ReachableMLFlowLogger(
         experiment_name=experiment_name,
         run_name=run_name,
         tracking_uri=tracking_uri,
         tags=dict(tags),
-        artifact_location=artifact_uri(artifact_location),
+        artifact_location=None if artifact_location is None else artifact_uri(artifact_location),
         run_id=run_id,
         log_model=False,
     )
@@ -153,6 +157,8 @@ def run_exists(client_or_uri, run_id: str | None) -> bool:
         client = mlflow_client(client_or_uri)
     try:
         client.get_run(run_id)
+    except TrackingUnreachable:
+        raise  # a server that does not answer says nothing about the run
     except Exception:  # unknown run, other store
         return False
     return True

@@ -85,6 +85,16 @@ def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experimen
     """Log `checkpoint` as the run's MLflow model, register it as a new version of
     `defonet-<experiment>` and move the `best` alias to it if its `monitor` value beats the
     current best's (`mode` min or max)."""
+    from defonet.tracking.remote import reported_unreachable
+
+    # MLflow's fluent API below has no client of ours to report an unreachable server.
+    with reported_unreachable(tracking_uri):
+        return _log_and_register(tracking_uri, run_id, checkpoint, experiment, monitor, mode,
+                                 value)
+
+
+def _log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experiment: str,
+                      monitor: str, mode: str, value: float) -> Registered:
     import mlflow
 
     from defonet import __version__
@@ -107,7 +117,10 @@ def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experimen
         client.get_registered_model(name)
     except Exception:  # noqa: BLE001 - MLflow raises its own type for "does not exist"
         client.create_registered_model(name, description=f"defonet generators of experiment {experiment}")
+    # The logged model's id with its `models:/m-…` URI: a tracking server refuses that source
+    # without it (an embedded store does not check).
     version = client.create_model_version(name, info.model_uri, run_id=run_id,
+                                          model_id=info.model_id,
                                           tags={"monitor": monitor, "monitor_value": str(value)})
     best = _is_better(client, name, value, mode)
     if best:

@@ -114,8 +114,11 @@ def ensure_mlflow_store(uri: str) -> None:
 
 
 def mlflow_client(uri: str):
-    """An `MlflowClient` on `uri`, whose sqlite store, when new, was created whole."""
+    """An `MlflowClient` on `uri`, whose sqlite store, when new, was created whole, and whose
+    calls report a tracking server that cannot be reached in one line (`tracking.remote`)."""
     from mlflow.tracking import MlflowClient
 
+    from defonet.tracking.remote import ReachableClient
+
     ensure_mlflow_store(uri)
-    return MlflowClient(tracking_uri=uri)
+    return ReachableClient(MlflowClient(tracking_uri=uri), uri)
