@@ -117,6 +117,9 @@ def test_unseen_iou_scores_only_what_the_view_did_not_observe():
     assert metrics.unseen_iou(hollow, truth, observed) == 0.0
     assert metrics.iou(hollow, truth) == pytest.approx(0.5)
     assert metrics.unseen_mask(observed)[5, 5, 3] and not metrics.unseen_mask(observed)[5, 5, 4]
+    thin = np.zeros_like(truth)
+    thin[2:10, 2:10, 5] = True                  # all of it seen: nothing to imagine
+    assert np.isnan(metrics.unseen_iou(truth, thin, observed))
 
 
 def test_surface_ratio_is_one_for_the_truth_and_grows_with_raggedness():

@@ -15,7 +15,9 @@ Definitions (stated in every report):
 - Realism, where an adversarial term should help if anywhere (the depth view leaves most of
   the body unseen and a blurry or ragged shape still reads the right sag):
   - unseen IoU: the IoU restricted to voxels more than one voxel (26-neighbourhood) from every
-    voxel the depth view observed — the underside and far side the network must imagine;
+    voxel the depth view of the unloaded body observed — what the network must imagine: the
+    underside, and the span that sags away from where the body was seen; undefined (NaN,
+    counted) for a sample whose deformed body has no such voxel;
   - surface ratio: exposed voxel faces of the prediction over those of the target; 1 is as
     smooth as the FEM body, above 1 ragged (holes, floaters, a stepped top), below 1 too blunt.
 """
@@ -35,7 +37,8 @@ BINARY_RULE = (
 )
 CHAMFER_RULE = "Chamfer: mean of both directed mean nearest distances between surface voxel centres"
 REALISM_RULE = (
-    "unseen IoU: IoU over voxels more than one voxel from every observed input voxel; surface "
+    "unseen IoU: IoU over voxels more than one voxel from every observed input voxel (undefined "
+    "where the target has none there); surface "
     "ratio: exposed voxel faces of the prediction / of the target (1 = as smooth as the truth)"
 )
 
@@ -59,9 +62,13 @@ def unseen_mask(observed: np.ndarray) -> np.ndarray:
 
 
 def unseen_iou(predicted: np.ndarray, truth: np.ndarray, observed: np.ndarray) -> float:
-    """IoU of the part of the body the depth view did not see (see `unseen_mask`)."""
+    """IoU of the part of the body the depth view did not see (see `unseen_mask`); NaN where
+    the truth has nothing there (a stray voxel would otherwise score a whole sample 0)."""
     unseen = unseen_mask(observed)
-    return iou(np.asarray(predicted, dtype=bool) & unseen, np.asarray(truth, dtype=bool) & unseen)
+    truth_unseen = np.asarray(truth, dtype=bool) & unseen
+    if not truth_unseen.any():
+        return math.nan
+    return iou(np.asarray(predicted, dtype=bool) & unseen, truth_unseen)
 
 
 def exposed_faces(binary: np.ndarray) -> int:
