@@ -388,11 +388,10 @@ def markdown(results: dict) -> str:
                   "disjoint seeds or dataset parts."]
     lines += ["", "## Train-step time vs batch size and grid resolution", "",
               "Median wall time of one optimiser step (generator + critic, forward + backward),",
-              "after a warm-up step.", "",
-              "| model | grid | batch | ms / step | samples / s | generator params |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {r['model']} | {r['resolution']}³ | {r['batch_size']} | {r['step_ms']} | "
-              f"{r['samples_per_s']} | {r['n_parameters_g']:,} |" for r in results["train"]]
+              "after a warm-up step.", ""]
+    lines += _table(["model", "grid", "batch", "ms / step", "samples / s", "generator params"],
+                    [[r["model"], f"{r['resolution']}³", r["batch_size"], r["step_ms"],
+                      r["samples_per_s"], f"{r['n_parameters_g']:,}"] for r in results["train"]])
     ddp = results.get("ddp")
     if ddp:
         lines += ["", "## DDP speed-up on 2 CPU processes (gloo)", "",
@@ -404,11 +403,11 @@ def markdown(results: dict) -> str:
     if flops and gpu:
         lines += ["", "## Training FLOPs and the paper-size model on a GPU", "",
                   "Forward FLOPs per sample from torch's FLOP counter; training FLOPs per",
-                  "sample estimated as 3 × (G + D) + critic_steps × 9 × D.", "",
-                  "| model | grid | generator GFLOP | critic GFLOP | training GFLOP / sample |",
-                  "|---|---|---|---|---|"]
-        lines += [f"| {f['model']} | {f['resolution']}³ | {f['generator_gflop']} | "
-                  f"{f['critic_gflop']} | {f['train_gflop_per_sample']} |" for f in flops.values()]
+                  "sample estimated as 3 × (G + D) + critic_steps × 9 × D.", ""]
+        lines += _table(["model", "grid", "generator GFLOP", "critic GFLOP",
+                         "training GFLOP / sample"],
+                        [[f["model"], f"{f['resolution']}³", f["generator_gflop"],
+                          f["critic_gflop"], f["train_gflop_per_sample"]] for f in flops.values()])
         lines += ["", f"Measured here: {gpu['cpu_model']} at batch {gpu['cpu_batch']}, "
                   f"{gpu['cpu_samples_per_s']} samples/s ≈ {gpu['cpu_achieved_gflop_s']} GFLOP/s "
                   f"achieved; the paper-size model would take ≈ "
@@ -419,11 +418,17 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _table(headers: list[str], rows: list[list]) -> list[str]:
+    """A markdown table's lines."""
+    return ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers),
+            *("| " + " | ".join(str(cell) for cell in row) + " |" for row in rows)]
+
+
 def write_atomic(path: Path, text: str) -> None:
+    from defonet.outputs import write_text_atomic
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
