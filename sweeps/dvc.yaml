@@ -36,6 +36,7 @@ stages:
       - src/sweep.py
       - src/defonet/sweeps
       - src/defonet/evaluation/significance.py
+      - src/defonet/evaluation/metrics.py
       - src/defonet/training.py
       - src/defonet/models
       - src/defonet/data

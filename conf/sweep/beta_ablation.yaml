@@ -32,4 +32,5 @@ report:
   group_by: beta
   name: ablation_beta
   dir: reports
-  metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou]
+  metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou,
+            test/unseen_iou, test/surface_ratio]

@@ -1,7 +1,8 @@
 """Test-split metrics of one trial's checkpoint, for the ablation table.
 
 The same readout the training validation uses (`geometry.readout`): max deflection in voxels of
-the prediction vs the target, each against the undeformed body, plus IoU of the binary grids.
+the prediction vs the target, each against the undeformed body, plus the IoU of the binary
+grids and the evaluation's realism measures (unseen IoU, surface ratio: `evaluation.metrics`).
 """
 
 from __future__ import annotations
@@ -26,22 +27,19 @@ def generator_path(cfg: DictConfig, result) -> Path:
     raise DataError(f"no generator.pt next to the trial's checkpoint {path}")
 
 
-def iou(predicted: np.ndarray, target: np.ndarray) -> float:
-    union = np.logical_or(predicted, target).sum()
-    return float(np.logical_and(predicted, target).sum() / union) if union else 1.0
-
-
 #: The per-sample errors (in test-split order, NaN where unreadable) that let an ablation
 #: compare groups over seeds × samples (evaluation.significance).
 PER_SAMPLE_KEY = "test/deflection_errors_vox"
 
 
 def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
-    """{"test/deflection_error_vox", "test/iou", "test/n"} on the dataset's test split, and
-    the per-sample errors under `PER_SAMPLE_KEY` (a list)."""
+    """{"test/deflection_error_vox", "test/iou", "test/unseen_iou", "test/surface_ratio",
+    "test/n"} on the dataset's test split (means; the unseen IoU over the samples where it is
+    defined), and the per-sample errors under `PER_SAMPLE_KEY` (a list)."""
     import torch
 
     from defonet.data.dataset import open_dataset
+    from defonet.evaluation import metrics
     from defonet.geometry.readout import max_deflection_voxels_torch
     from defonet.models.checkpoint import load_generator
 
@@ -51,7 +49,7 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
     if not indices:
         raise DataError(f"dataset {cfg.data.path} has no test split to evaluate")
     kind = model.readout_kind
-    errors, ious = [], []
+    errors, ious, unseen, surface = [], [], [], []
     for start in range(0, len(indices), batch_size):
         rows = [dataset.arrays(i) for i in indices[start:start + batch_size]]
         inputs = np.stack([r["input"] for r in rows])
@@ -64,12 +62,21 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
         predicted = max_deflection_voxels_torch(reference, torch.from_numpy(output), kind)
         truth = max_deflection_voxels_torch(reference, target, kind)
         errors.extend(torch.abs(predicted - truth).tolist())
-        occupied = model.occupancy(output)
-        ious.extend(iou(occupied[k], rows[k]["target_binary"]) for k in range(len(rows)))
-    finite = [e for e in errors if np.isfinite(e)]
+        occupied = np.asarray(model.occupancy(output), dtype=bool)
+        for k, row in enumerate(rows):
+            ious.append(metrics.iou(occupied[k], row["target_binary"]))
+            unseen.append(metrics.unseen_iou(occupied[k], row["target_binary"], row["input"]))
+            surface.append(metrics.surface_ratio(occupied[k], row["target_binary"]))
     return {
-        "test/deflection_error_vox": float(np.mean(finite)) if finite else float("nan"),
+        "test/deflection_error_vox": _finite_mean(errors),
         "test/iou": float(np.mean(ious)),
+        "test/unseen_iou": _finite_mean(unseen),
+        "test/surface_ratio": _finite_mean(surface),
         "test/n": float(len(indices)),
         PER_SAMPLE_KEY: [float(e) if np.isfinite(e) else None for e in errors],
     }
+
+
+def _finite_mean(values) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
