@@ -75,6 +75,9 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
     for trial in study.trials:
         assert trial.value >= 0 and np.isfinite(trial.value)
         assert 0.0 <= trial.user_attrs["test/iou"] <= 1.0
+        assert trial.user_attrs["test/surface_ratio"] > 0  # realism measures travel too
+        unseen = trial.user_attrs["test/unseen_iou"]
+        assert unseen is None or np.isnan(unseen) or 0.0 <= unseen <= 1.0
         assert trial.user_attrs["test/n"] == SPLITS["test"]
         checkpoint = tmp_path / "sweeps" / spec.study_name / f"trial_{trial.number:04d}" / "generator.pt"
         assert checkpoint.is_file()
