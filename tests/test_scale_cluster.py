@@ -67,7 +67,7 @@ def test_a_scheduler_that_does_not_answer_is_one_line_and_writes_nothing(tmp_pat
     out = tmp_path / "nowhere"
     done = _simulate_process(out, "joblib_backend=dask", "cluster_address=tcp://127.0.0.1:9",
                              "cluster_connect_timeout_s=2", "n_jobs=-1")
-    assert done.returncode != 0
+    assert done.returncode == 2  # a user error
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "cannot reach the Dask scheduler" in lines[0], done.stderr
     assert "tcp://127.0.0.1:9" in lines[0] and not out.exists()
