@@ -169,6 +169,27 @@ def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores)
                         report["groups"]["1"]["metrics"]["val/deflection_error_vox"]["mean"])
 
 
+def test_a_resumed_grid_sweep_runs_every_cell_once(stores):
+    """A grid sweep stopped after one trial and resumed by a new process (or a second worker)
+    covers the grid exactly: the cells the study stores by index mean the same cells to every
+    worker and resumption (they once did not: one cell ran twice, another never)."""
+    def resumed(**settings):
+        spec, _ = sweep_from_overrides(sweep_overrides(
+            stores, sweep="condition_layer_ablation", train_overrides="['trainer.max_epochs=1']",
+            evaluate_fn="sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])},
+            **settings))
+        return spec
+
+    run_sweep(resumed(n_trials=1))
+    run_sweep(resumed(n_trials=4), worker=1)  # another worker, another resumption
+    spec = resumed()
+    run_sweep(spec)
+    study = optuna.load_study(study_name=spec.study_name, storage=stores["storage"])
+    cells = sorted((t.params["condition_layer"], t.params["seed"]) for t in study.trials
+                   if t.state == TrialState.COMPLETE)
+    assert cells == [(layer, seed) for layer in (0, 1, 2) for seed in (0, 1, 2)]
+
+
 @pytest.mark.parametrize("option, group_by, values", [
     ("condition_layer_ablation", "condition_layer", None),
     ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0)),

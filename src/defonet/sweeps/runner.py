@@ -231,6 +231,16 @@ def _retried_number(trial) -> int | None:
         return RetryHeartbeatStaleTrialCallback.retried_trial_number(trial)
 
 
+def sampler_seed(spec: SweepSpec, worker: int, study) -> int:
+    """Distinct, reproducible seeds per worker and per resumption for the stochastic samplers.
+    The grid sampler keeps `sweep.seed`: the study stores visited cells by their index in its
+    seed-shuffled grid, so a worker or a resumption with another seed would read those indices
+    as other cells (a killed-and-resumed beta ablation ran one cell twice and skipped one)."""
+    if spec.sampler == "grid":
+        return spec.seed
+    return spec.seed + 100_003 * worker + len(study.get_trials(deepcopy=False))
+
+
 def make_sampler(spec: SweepSpec, choices: Mapping[str, list], seed: int):
     import optuna
 
@@ -438,9 +448,7 @@ def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = N
     experiment_id = tracking.experiment_id_for(client, experiment_name, tracking_uri)
 
     study, created = open_study(spec, storage, make_sampler(spec, choices, spec.seed), make_pruner(spec))
-    # Distinct, reproducible sampler seeds: per worker and per resumption of the study.
-    seed = spec.seed + 100_003 * worker + len(study.get_trials(deepcopy=False))
-    study.sampler = make_sampler(spec, choices, seed)
+    study.sampler = make_sampler(spec, choices, sampler_seed(spec, worker, study))
     parent_id = ensure_parent_run(spec, study, created, client, experiment_id,
                                   _parent_params(spec, choices, n_trials))
     tracking.set_parent_status(client, parent_id, "RUNNING")
