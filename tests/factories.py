@@ -170,3 +170,8 @@ def process_train_overrides(dataset: Path, work: Path, *extra: str) -> list[str]
 def subprocess_env() -> dict[str, str]:
     return dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore",
                 GIT_PYTHON_REFRESH="quiet", DEFONET_ACCELERATOR="cpu")
+
+
+def folder_bytes(root: Path) -> dict[str, bytes]:
+    """Every file directly in `root` by name: what byte-identity checks of a dataset compare."""
+    return {p.name: p.read_bytes() for p in sorted(Path(root).iterdir())}

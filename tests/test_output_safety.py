@@ -14,6 +14,7 @@ from defonet.data.dataset import open_dataset, write_dataset
 from defonet.errors import UserError
 from defonet.evaluation.report import check_report_out
 from defonet.training import _check_fresh_start
+from factories import folder_bytes
 from test_dataset_format import FIELDS, GRID, make_samples
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,11 +24,8 @@ def _user_folder(path: Path) -> dict[str, bytes]:
     path.mkdir(parents=True)
     (path / "thesis.tex").write_text("three years of work\n")
     (path / "data.csv").write_text("1,2,3\n")
-    return _contents(path)
+    return folder_bytes(path)
 
-
-def _contents(path: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(path.iterdir())}
 
 
 def test_a_dataset_never_replaces_a_folder_that_is_not_a_dataset(tmp_path):
@@ -36,7 +34,7 @@ def test_a_dataset_never_replaces_a_folder_that_is_not_a_dataset(tmp_path):
     with pytest.raises(UserError, match="was not written by defonet") as info:
         write_dataset(mine, make_samples(), GRID, FIELDS, overwrite=True)
     assert str(mine) in str(info.value) and "\n" not in str(info.value)
-    assert _contents(mine) == before
+    assert folder_bytes(mine) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]  # no staging left behind
 
 
@@ -73,7 +71,7 @@ def test_lookalike_sibling_folders_of_a_user_are_kept(tmp_path):
     write_dataset(out, make_samples(), GRID, FIELDS)
     assert not ours.exists()
     for path, before in contents.items():
-        assert _contents(path) == before
+        assert folder_bytes(path) == before
     # The staging folder of a writer that still runs (this process) is left alone.
     live = tmp_path / f"ds.partial-{os.getpid()}-cafe01"
     live.mkdir()
@@ -87,7 +85,7 @@ def test_an_evaluation_report_replaces_only_a_report(tmp_path):
     before = _user_folder(mine)
     with pytest.raises(UserError, match="evaluate.out_dir=.*results.*not written by defonet"):
         check_report_out(mine)
-    assert _contents(mine) == before
+    assert folder_bytes(mine) == before
     # A report folder from before the marker: exactly evaluate's own files.
     old = tmp_path / "eval"
     (old / "plots").mkdir(parents=True)
@@ -113,7 +111,7 @@ def test_evaluate_into_a_user_folder_exits_with_one_line_and_touches_nothing(tmp
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(mine) in lines[0] and "Traceback" not in result.stderr
-    assert _contents(mine) == before
+    assert folder_bytes(mine) == before
 
 
 def test_simulate_with_overwrite_into_a_user_folder_refuses_before_any_work(tmp_path):
@@ -126,7 +124,7 @@ def test_simulate_with_overwrite_into_a_user_folder_refuses_before_any_work(tmp_
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "not written by defonet" in lines[0]
-    assert _contents(mine) == before
+    assert folder_bytes(mine) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data"]
 
 

@@ -13,21 +13,17 @@ import pytest
 from defonet.config import compose
 from defonet.data.simulate import simulate_from_config
 from defonet.errors import ConfigError
+from factories import folder_bytes, subprocess_env
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["dataset=tiny", "progress=false"]
 
 
 def _simulate_process(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    from factories import subprocess_env
-
     return subprocess.run([sys.executable, str(ROOT / "src" / "simulate.py"), *TINY,
                            f"out={out}", *extra], capture_output=True, text=True, timeout=240,
                           env=subprocess_env(), cwd=ROOT)
 
-
-def _folder_bytes(root: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(root.iterdir())}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +51,7 @@ def test_a_dask_cluster_runs_the_fem_and_gives_the_serial_bytes(dask_cluster, se
     done = _simulate_process(out, "joblib_backend=dask",
                              f"cluster_address={dask_cluster.scheduler_address}", "n_jobs=-1")
     assert done.returncode == 0, done.stderr[-2000:]
-    assert _folder_bytes(out) == _folder_bytes(serial_dataset)
+    assert folder_bytes(out) == folder_bytes(serial_dataset)
     with Client(dask_cluster) as client:
         executed = client.run(lambda dask_worker: dask_worker.state.executed_count)
     # the load paths ran as tasks on the cluster's worker processes
@@ -77,7 +73,7 @@ def test_a_local_ray_instance_gives_the_serial_bytes(serial_dataset, tmp_path):
     out = tmp_path / "ray"
     simulate_from_config(compose("simulate", [*TINY, f"out={out}", "joblib_backend=ray",
                                               "n_jobs=2"]))
-    assert _folder_bytes(out) == _folder_bytes(serial_dataset)
+    assert folder_bytes(out) == folder_bytes(serial_dataset)
 
 
 @pytest.mark.parametrize("overrides, culprit", [

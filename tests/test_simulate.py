@@ -15,6 +15,7 @@ from defonet.config import compose
 from defonet.data import simulate as sim
 from defonet.data.dataset import open_dataset
 from defonet.errors import ConfigError, DataError
+from factories import folder_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED_META = ("scene", "material", "force_n", "payload_kg", "load_position_m", "length_m",
@@ -34,14 +35,11 @@ def tiny_dataset(tmp_path_factory):
     return out
 
 
-def _folder_bytes(root: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(root.iterdir())}
-
 
 def test_same_seed_gives_byte_identical_dataset_even_in_parallel(tiny_dataset, tmp_path):
     again = sim.simulate_dataset(dataset_cfg("tiny"), tmp_path / "again", seed=0, n_jobs=2,
                                  progress=False)
-    first_bytes, again_bytes = _folder_bytes(tiny_dataset), _folder_bytes(again)
+    first_bytes, again_bytes = folder_bytes(tiny_dataset), folder_bytes(again)
     assert sorted(again_bytes) == sorted(first_bytes)
     assert [n for n in first_bytes if first_bytes[n] != again_bytes[n]] == []
     other = sim.plan_samples(dataset_cfg("tiny"), seed=1)
