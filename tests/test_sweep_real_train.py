@@ -13,40 +13,18 @@ import pytest
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
-from defonet.data.dataset import Sample, write_dataset
-from defonet.geometry.grid import GridSpec
 from defonet.sweeps import run_sweep, sweep_from_overrides
-from factories import FIELDS, PITCH_M, R, sag_profile_vox, slab_grids, top_view
+from factories import make_dataset
 from sweep_support import fresh_tracking_uri
 
 SPLITS = {"train": 12, "val": 4, "test": 4}
 
 
-def planks_dataset(path):
-    rng = np.random.default_rng(1)
-    und_fraction, und_binary, und_tsdf = slab_grids(np.zeros(R))
-    samples = []
-    splits = [name for name, count in SPLITS.items() for _ in range(count)]
-    for i, split in enumerate(splits):
-        material = ("plywood", "aluminium")[i % 2]
-        force_n = float(rng.choice([40.0, 80.0, 120.0]))
-        position = float(rng.choice([0.3, 0.5, 0.7]))
-        fraction, binary, tsdf = slab_grids(sag_profile_vox(material, force_n, position))
-        samples.append(Sample(
-            name=f"p{i:03d}", split=split, input_occupancy=top_view(und_binary),
-            target_fraction=fraction, target_binary=binary, undeformed_fraction=und_fraction,
-            undeformed_binary=und_binary, target_tsdf=tsdf, undeformed_tsdf=und_tsdf,
-            condition={"material": material, "force_n": force_n,
-                       "load_position_m": position * 12 * PITCH_M},
-            meta={"scene": "synthetic"},
-        ))
-    return write_dataset(path, samples, GridSpec(R, (0.0, 0.0, 0.0), PITCH_M), FIELDS)
-
-
 def tiny_ablation(tmp_path, option: str, *params: str):
     """(spec, tracking URI) of a shipped ablation on the tiny planks, one epoch per trial,
     every store under `tmp_path`; `params` narrow its grid."""
-    data = planks_dataset(tmp_path / "planks")
+    data = make_dataset(tmp_path / "planks", n_train=SPLITS["train"], n_val=SPLITS["val"],
+                        n_test=SPLITS["test"], seed=1)
     tracking_uri = fresh_tracking_uri(tmp_path)
     train = [
         f"data.path={data}", f"logger.tracking_uri={tracking_uri}",
