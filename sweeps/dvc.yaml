@@ -54,7 +54,8 @@ stages:
       - reports/ablation_beta.json:
           cache: false
 
-  # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment.
+  # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment
+  # (3 epochs each; foam, which needs more, is its own stage below).
   seeds:
     foreach: [bridge, generalisation]
     do:
@@ -81,3 +82,29 @@ stages:
       metrics:
         - reports/seeds_${item}.json:
             cache: false
+
+  # The same on foam, at 16 epochs (conf/sweep/seeds_foam.yaml says why).
+  seeds_foam:
+    wdir: ..
+    cmd: python src/sweep.py sweep=seeds_foam
+    deps:
+      - src/sweep.py
+      - src/defonet/sweeps
+      - src/defonet/evaluation/significance.py
+      - src/defonet/training.py
+      - src/defonet/models
+      - src/defonet/data
+      - conf/sweep.yaml
+      - conf/sweep
+      - conf/train.yaml
+      - conf/model
+      - conf/loss
+      - conf/experiment/foam.yaml
+      - data/datasets/foam
+    outs:
+      - reports/seeds_foam.md:
+          cache: false
+      - reports/seeds_foam.png
+    metrics:
+      - reports/seeds_foam.json:
+          cache: false

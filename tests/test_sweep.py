@@ -190,12 +190,14 @@ def test_a_resumed_grid_sweep_runs_every_cell_once(stores):
     assert cells == [(layer, seed) for layer in (0, 1, 2) for seed in (0, 1, 2)]
 
 
-@pytest.mark.parametrize("option, group_by, values", [
-    ("condition_layer_ablation", "condition_layer", None),
-    ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0)),
-    ("seeds", "beta", (0.95, 1.0)),
+@pytest.mark.parametrize("option, group_by, values, experiment, epochs", [
+    ("condition_layer_ablation", "condition_layer", None, "bridge", None),
+    ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0), "bridge", 3),
+    ("seeds", "beta", (0.95, 1.0), "bridge", 3),
+    ("seeds_foam", "beta", (0.95, 1.0), "foam", 16),  # foam learns its dent late
 ])
-def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_by, values):
+def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_by, values,
+                                                                 experiment, epochs):
     """The shipped ablations validate, sweep their parameter × seeds 0..2 on a grid without
     pruning, and (beta) fix the epochs rather than the time, so the critic-free beta = 1 gets
     no more training than the IcGAN."""
@@ -203,15 +205,17 @@ def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_b
     params = {p.name: p for p in spec.params}
     assert set(params) == {group_by, "seed"} and params["seed"].choices == (0, 1, 2)
     assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
-    assert spec.report.group_by == group_by
+    assert spec.report.group_by == group_by and spec.experiment == experiment
     if values is not None:
         assert params["beta"].choices == values and params["beta"].override == "loss.beta"
-        assert "trainer.max_epochs=3" in spec.train_overrides
+        assert f"trainer.max_epochs={epochs}" in spec.train_overrides
         assert "trainer.max_time=null" in spec.train_overrides
     other, _ = sweep_from_overrides([f"sweep={option}", "sweep.experiment=generalisation"])
     assert other.study_name == f"{other.name}-generalisation"
-    if option == "seeds":
+    if option.startswith("seeds"):
+        assert spec.report.name == f"seeds_{experiment}"
         assert other.report.name == "seeds_generalisation"
+        assert {"test/coverage", "test/interval_width_cm"} <= set(spec.report.metrics)
 
 
 @pytest.mark.parametrize("override, culprit", [

@@ -13,6 +13,9 @@ import pytest
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
+from defonet.data.dataset import open_dataset
+from defonet.models.calibration import covered, readouts_m
+from defonet.models.checkpoint import load_generator
 from defonet.sweeps import run_sweep, sweep_from_overrides
 from factories import make_dataset
 from sweep_support import fresh_tracking_uri
@@ -20,9 +23,9 @@ from sweep_support import fresh_tracking_uri
 SPLITS = {"train": 12, "val": 4, "test": 4}
 
 
-def tiny_ablation(tmp_path, option: str, *params: str):
+def tiny_ablation(tmp_path, option: str, *params: str, train_extra: tuple[str, ...] = ()):
     """(spec, tracking URI) of a shipped ablation on the tiny planks, one epoch per trial,
-    every store under `tmp_path`; `params` narrow its grid."""
+    every store under `tmp_path`; `params` narrow its grid, `train_extra` adds train overrides."""
     data = make_dataset(tmp_path / "planks", n_train=SPLITS["train"], n_val=SPLITS["val"],
                         n_test=SPLITS["test"], seed=1)
     tracking_uri = fresh_tracking_uri(tmp_path)
@@ -31,7 +34,7 @@ def tiny_ablation(tmp_path, option: str, *params: str):
         f"logger.artifact_location={tmp_path / 'mlartifacts'}", "model.resolution=16",
         "model.generator.channels=[8,16]", "model.generator.latent_dim=32",
         "model.critic.channels=[8,16]", "trainer.max_epochs=1", "trainer.threads=1",
-        "data.batch_size=4", "image_every_n_epochs=0",
+        "data.batch_size=4", "image_every_n_epochs=0", *train_extra,
     ]
     listed = "[" + ",".join(f"'{o}'" for o in train) + "]"
     spec, _ = sweep_from_overrides([
@@ -57,6 +60,9 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
         unseen = trial.user_attrs["test/unseen_iou"]
         assert unseen is None or np.isnan(unseen) or 0.0 <= unseen <= 1.0
         assert trial.user_attrs["test/n"] == SPLITS["test"]
+        # 4 validation samples cannot support a 90 % margin: every interval is unbounded
+        assert trial.user_attrs["test/coverage"] == 1.0
+        assert np.isnan(trial.user_attrs["test/interval_width_cm"])
         checkpoint = tmp_path / "sweeps" / spec.study_name / f"trial_{trial.number:04d}" / "generator.pt"
         assert checkpoint.is_file()
 
@@ -81,9 +87,11 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
 
 
 def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp_path):
+    # alpha 0.5: 4 validation samples support a finite margin at 50 % (not at 90 %)
     spec, tracking_uri = tiny_ablation(tmp_path, "beta_ablation",
                                        "sweep.params.beta.choices=[0.95,1.0]",
-                                       "sweep.params.seed.choices=[0,1]")
+                                       "sweep.params.seed.choices=[0,1]",
+                                       train_extra=("calibration.alpha=0.5",))
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
     assert sorted((t.params["beta"], t.params["seed"]) for t in study.trials) == [
@@ -93,6 +101,21 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
         assert len(errors) == SPLITS["test"]
         finite = [e for e in errors if e is not None]
         assert np.mean(finite) == trial.user_attrs["test/deflection_error_vox"]
+        # the trial's margin (from the validation split) measured on the test split, against
+        # the calibration module's own readout of the same checkpoint
+        loaded = load_generator(tmp_path / "sweeps" / spec.study_name
+                                / f"trial_{trial.number:04d}" / "generator.pt")
+        dataset = open_dataset(tmp_path / "planks")
+        assert loaded.calibration.split == "val" and np.isfinite(loaded.calibration.quantile)
+        assert set(loaded.calibration.samples) == {
+            dataset.samples_meta[i]["name"] for i in dataset.indices("val")}
+        test = dataset.indices("test")
+        predicted_m, fem_m = readouts_m(loaded, dataset, test)
+        hits = covered(loaded.calibration, predicted_m, fem_m,
+                       [dataset.samples_meta[i]["condition"] for i in test])
+        assert trial.user_attrs["test/coverage"] == pytest.approx(hits.mean())
+        half_m = [loaded.calibration.half_width_m(p) for p in predicted_m]
+        assert trial.user_attrs["test/interval_width_cm"] == pytest.approx(200 * np.mean(half_m))
 
     report = json.loads((tmp_path / "reports" / "ablation_beta.json").read_text())
     assert report["group_by"] == "beta" and set(report["groups"]) == {"0.95", "1.0"}

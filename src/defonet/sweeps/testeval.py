@@ -35,12 +35,13 @@ PER_SAMPLE_KEY = "test/deflection_errors_vox"
 def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
     """{"test/deflection_error_vox", "test/iou", "test/unseen_iou", "test/surface_ratio",
     "test/n"} on the dataset's test split (means; the unseen IoU over the samples where it is
-    defined), and the per-sample errors under `PER_SAMPLE_KEY` (a list)."""
+    defined), the per-sample errors under `PER_SAMPLE_KEY` (a list) and, for a calibrated
+    checkpoint, `interval_metrics`."""
     import torch
 
     from defonet.data.dataset import open_dataset
     from defonet.evaluation import metrics
-    from defonet.geometry.readout import max_deflection_voxels_torch
+    from defonet.geometry.readout import max_deflection, max_deflection_voxels_torch
     from defonet.models.checkpoint import load_generator
 
     model = load_generator(generator_path(cfg, result))
@@ -49,7 +50,7 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
     if not indices:
         raise DataError(f"dataset {cfg.data.path} has no test split to evaluate")
     kind = model.readout_kind
-    errors, ious, unseen, surface = [], [], [], []
+    errors, ious, unseen, surface, predicted_m = [], [], [], [], []
     for start in range(0, len(indices), batch_size):
         rows = [dataset.arrays(i) for i in indices[start:start + batch_size]]
         inputs = np.stack([r["input"] for r in rows])
@@ -67,6 +68,11 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
             ious.append(metrics.iou(occupied[k], row["target_binary"]))
             unseen.append(metrics.unseen_iou(occupied[k], row["target_binary"], row["input"]))
             surface.append(metrics.surface_ratio(occupied[k], row["target_binary"]))
+            if model.calibration is not None:
+                predicted_m.append(max_deflection(row[reference_key], output[k], dataset.grid,
+                                                  kind).max_m)
+    intervals = {} if model.calibration is None else interval_metrics(
+        model.calibration, dataset, indices, predicted_m)
     return {
         "test/deflection_error_vox": _finite_mean(errors),
         "test/iou": float(np.mean(ious)),
@@ -74,7 +80,26 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
         "test/surface_ratio": _finite_mean(surface),
         "test/n": float(len(indices)),
         PER_SAMPLE_KEY: [float(e) if np.isfinite(e) else None for e in errors],
+        **intervals,
     }
+
+
+def interval_metrics(calibration, dataset, indices, predicted_m) -> dict:
+    """{"test/coverage", "test/interval_width_cm"}: the fraction of test samples whose FEM max
+    deflection lies in the calibrated interval around the prediction, and the intervals' mean
+    full width (NaN when every one is unbounded: a margin from too few samples). Refuses a
+    margin measured on any of these samples."""
+    from defonet.evaluation.coverage import check_disjoint
+    from defonet.models.calibration import covered
+
+    entries = [dataset.samples_meta[i] for i in indices]
+    check_disjoint(calibration, [e["name"] for e in entries], "the trial's generator.pt")
+    conditions = [e.get("condition", {}) for e in entries]
+    fem_m = [float(e.get("meta", {}).get("max_deflection_m", np.nan)) for e in entries]
+    half_m = np.asarray([calibration.half_width_m(p, c)
+                         for p, c in zip(predicted_m, conditions, strict=True)])
+    return {"test/coverage": float(np.mean(covered(calibration, predicted_m, fem_m, conditions))),
+            "test/interval_width_cm": _finite_mean(200.0 * half_m)}
 
 
 def _finite_mean(values) -> float:
