@@ -54,6 +54,7 @@ faults: $(STAMP)
 	  $(BIN)/python -m pytest -q -n 2 --dist load tests/test_reliability_kill_campaign.py
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[engines]"
 	$(BIN)/python benchmarks/run_all.py
 
 clean:

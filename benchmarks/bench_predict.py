@@ -114,22 +114,45 @@ def bench_torch(name: str, module, batch1, batch16, reps: int, reference=None,
     return row
 
 
-def onnx_session(module, batch1, threads: int):
-    import onnxruntime as ort
-
+def onnx_bytes(module, batch1) -> tuple[bytes, float]:
+    """The module exported to ONNX (opset 17, batch axis dynamic) and the export's seconds."""
     buffer = io.BytesIO()
     t = time.perf_counter()
     torch.onnx.export(module, batch1, buffer, dynamo=False, opset_version=17,
                       input_names=["occupancy", "condition"], output_names=["output"],
                       dynamic_axes={"occupancy": {0: "batch"}, "condition": {0: "batch"},
                                     "output": {0: "batch"}})
-    export_s = time.perf_counter() - t
+    return buffer.getvalue(), time.perf_counter() - t
+
+
+def onnx_session(module, batch1, threads: int):
+    import onnxruntime as ort
+
+    model, export_s = onnx_bytes(module, batch1)
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
-    session = ort.InferenceSession(buffer.getvalue(), options,
-                                   providers=["CPUExecutionProvider"])
-    return session, export_s, len(buffer.getvalue())
+    # every graph rewrite ORT has (its default, stated: fusions and layout changes included)
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+    return session, export_s, len(model)
+
+
+def openvino_request(module, batch1, threads: int, hint: str):
+    """An OpenVINO CPU infer request for the module (read from its ONNX export), fp32
+    throughout (no bf16 / f16 downcast on CPUs that have them), `threads` threads, one stream;
+    `hint` is OpenVINO's PERFORMANCE_HINT (LATENCY or THROUGHPUT). None without openvino
+    (`pip install ".[engines]"`)."""
+    try:
+        import openvino as ov
+    except ImportError:
+        return None
+    core = ov.Core()
+    model, _ = onnx_bytes(module, batch1)
+    compiled = core.compile_model(core.read_model(model), "CPU", {
+        "INFERENCE_NUM_THREADS": threads, "NUM_STREAMS": 1, "PERFORMANCE_HINT": hint,
+        "INFERENCE_PRECISION_HINT": "f32"})
+    return compiled.create_infer_request()
 
 
 def bench_fem(reps: int) -> dict:
@@ -264,10 +287,19 @@ def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
                 for i in range(len(indices))]
         return to_primary(torch.from_numpy(np.concatenate(outs)))
 
+    def openvino_variant():
+        request = openvino_request(module, (grids[:1], encoded[:1]), threads, "LATENCY")
+        outs = [next(iter(request.infer([grids[i:i + 1].numpy(),
+                                         encoded[i:i + 1].numpy()]).values())).copy()
+                for i in range(len(indices))]
+        return to_primary(torch.from_numpy(np.concatenate(outs)))
+
     rows = []
     variants = {"fp32": torch_variant, "bf16 autocast": lambda: torch_variant(autocast=True),
                 "channels-last": lambda: torch_variant(channels_last=True),
                 "ONNX Runtime": onnx_variant}
+    if openvino_installed():
+        variants["OpenVINO"] = openvino_variant
     for name, fn in variants.items():
         predicted = fn()
         errors = []
@@ -338,9 +370,9 @@ def report(results: dict) -> str:
               "vanishes against COMSOL.", "",
               "The paper's COMSOL took 12 min 45 s per case; its prediction ~1 s on a "
               "Titan X GPU.", ""]
-    onnx = [r for r in results["compact"] if "ONNX" in r["variant"]]
+    onnx = [r for r in results["compact"] if "ONNX" in r["variant"] or "OpenVINO" in r["variant"]]
     if onnx:
-        lines += ["## ONNX export", ""]
+        lines += ["## Inference engines against PyTorch fp32 (same weights)", ""]
         for row in onnx:
             ok = row["max_abs_tsdf_vox"] <= 1e-4
             lines.append(f"- {row['variant']}: max |Δ| vs PyTorch {row['max_abs_tsdf_vox']:.2g} "
@@ -401,6 +433,23 @@ def onnx_runner(module, batch1, threads: int, notes: list[str], name: str):
     return run
 
 
+def openvino_installed() -> bool:
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def openvino_runner(module, batch1, threads: int, hint: str):
+    request = openvino_request(module, batch1, threads, hint)
+
+    def run(x, c):
+        return torch.from_numpy(next(iter(request.infer([x.numpy(), c.numpy()]).values())))
+
+    return run
+
+
 def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
     """Time every variant round-robin, so each one sees the same share of a busy machine."""
     compact_spec, slim_spec = model_spec("compact"), model_spec("slim")
@@ -428,7 +477,25 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
          torch_runner(fresh(slim_spec), autocast=True, channels_last=True), "slim", True),
         ("slim ONNX Runtime", onnx_runner(fresh(slim_spec), batch1, args.threads, notes, "slim"),
          "slim", True),
+        # a model-side lever: a 2×2×2 head kernel does 8× fewer FLOPs at the 64³ level (a
+        # retrained model: model.generator.head_kernel=2; its accuracy is in the README)
+        ("slim, head kernel 2 (fewer FLOPs at 64³)",
+         torch_runner(fresh(dict(slim_spec, head_kernel=2))), None, True),
     ]
+    if openvino_installed():
+        import openvino
+
+        variants += [
+            (f"slim OpenVINO {hint.lower()} hint", openvino_runner(fresh(slim_spec), batch1,
+                                                                   args.threads, hint),
+             "slim", False)
+            for hint in ("LATENCY", "THROUGHPUT")]
+        notes.append(f"- OpenVINO {openvino.__version__} CPU plugin, fp32 "
+                     "(INFERENCE_PRECISION_HINT f32), one stream, read from the ONNX export; "
+                     "batch 16 not timed (the request is compiled for batch 1).")
+    else:
+        notes.append('- OpenVINO not installed here (`pip install ".[engines]"`; `make bench` '
+                     "installs it): its rows are missing.")
     if not args.no_compile:
         try:
             t = time.perf_counter()
