@@ -4,6 +4,8 @@
 - `defonet assess-bridge`: safe/unsafe for each payload (a trained model, or closed-form physics).
 - `defonet route`: fastest route on a grid map, unsafe deformable regions blocked.
 - `defonet calibrate`: a checkpoint's split-conformal margin from a held-out dataset split.
+- `defonet compare-margins`: several seeds' own margins against their ensemble's, on the test
+  split (docs/calibration.md).
 
 Every user error is one line on stderr and exit code 2; outputs are computed in full before
 anything is written, and every file is written to a temporary name and renamed into place.
@@ -12,6 +14,7 @@ anything is written, and every file is written to a temporary name and renamed i
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -130,6 +133,19 @@ def build_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--out", type=Path, required=True,
                      help="the calibrated checkpoint to write (never an existing file)")
     cmd.set_defaults(handler=cmd_calibrate)
+
+    cmd = sub.add_parser("compare-margins", help="each seed's calibrated margin against the "
+                                                 "seeds' ensemble mean and spread, on the "
+                                                 "test split")
+    cmd.add_argument("--checkpoint", type=Path, action="append", default=[], required=True,
+                     help="a calibrated generator.pt, one per seed (at least 2; repeat)")
+    cmd.add_argument("--dataset", type=Path, required=True,
+                     help="the dataset folder they were trained and calibrated on")
+    cmd.add_argument("--out", type=Path, required=True,
+                     help="the Markdown report to write, its JSON beside it (never existing "
+                          "files)")
+    cmd.add_argument("--title", default="Margins: single seeds against their ensemble")
+    cmd.set_defaults(handler=cmd_compare_margins)
     return parser
 
 
@@ -316,6 +332,40 @@ def cmd_calibrate(args) -> int:
     print(f"defonet calibrate: {args.checkpoint} on {args.dataset}")
     print(describe(calibration))
     print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_compare_margins(args) -> int:
+    from defonet.data.dataset import open_dataset
+    from defonet.evaluation.ensemble import compare_margins, margins_markdown
+    from defonet.models.checkpoint import load_generator
+    from defonet.outputs import write_text_atomic
+
+    json_path = args.out.with_suffix(".json")
+    if args.out.suffix != ".md":
+        raise UserError(f"--out {args.out}: the report is Markdown, name it *.md")
+    _check_outputs(args.out, json_path)
+    for path in (args.out, json_path):
+        if path.exists():
+            raise UserError(f"{path} exists; compare-margins writes new files, choose another "
+                            "--out")
+    dataset = open_dataset(args.dataset)
+    members = []
+    for path in args.checkpoint:
+        loaded = load_generator(path)
+        trained_on = loaded.extra.get("dataset_hash")
+        if trained_on is not None and trained_on != dataset.hash:
+            raise UserError(f"{path} was trained on dataset {str(trained_on)[:12]}, "
+                            f"{args.dataset} is {dataset.hash[:12]}: use its own dataset")
+        members.append(loaded)
+    result = compare_margins(members, dataset)
+    result["checkpoints"] = [str(p) for p in args.checkpoint]
+    result["dataset"] = str(args.dataset)
+    text = margins_markdown(result, args.title)
+    write_text_atomic(json_path, json.dumps(result, indent=1) + "\n")
+    write_text_atomic(args.out, text)
+    print(text, end="")
+    print(f"wrote {args.out} and {json_path}")
     return 0
 
 
