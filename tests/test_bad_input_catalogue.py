@@ -78,6 +78,8 @@ EVAL_OK = ("+experiment=bridge", "data.path={fx}/ds16", "paths.model_dir={fx}/mo
 CALIBRATE_OK = ("calibrate", "--checkpoint", "{fx}/model16/generator.pt", "--dataset", "{fx}/ds16",
                 "--split", "val", "--alpha", "0.1", "--score", "relative",
                 "--scale-floor-voxels", "1", "--out", "{cwd}/calibrated.pt")
+COMPARE_OK = ("compare-margins", "--checkpoint", "{fx}/model16/generator.pt", "--checkpoint",
+              "{fx}/model16/generator.pt", "--dataset", "{fx}/ds16", "--out", "{cwd}/margins.md")
 PREDICT_OK = ("predict", "--checkpoint", "{fx}/ckpt16.pt", "--depth", "{fx}/depth.npy",
               "--camera", "{fx}/camera.yaml", "--material", "plywood", "--payload-kg", "0",
               "--load-position-m", "0.3")
@@ -335,6 +337,17 @@ CASES: list[Case] = [
          (*CALIBRATE_OK, "--group-by", "colour"), r"group_by='colour'"),
     Case("calibrate a checkpoint that is missing", "cli", "defonet",
          override_flags(CALIBRATE_OK, checkpoint="{fx}/nowhere.pt"), r"nowhere\.pt"),
+    Case("compare margins of a single checkpoint", "cli", "defonet",
+         ("compare-margins", "--checkpoint", "{fx}/model16/generator.pt", "--dataset",
+          "{fx}/ds16", "--out", "{cwd}/margins.md"), r"at least 2 checkpoints"),
+    Case("compare margins of uncalibrated checkpoints", "cli", "defonet",
+         COMPARE_OK, r"needs a calibration"),
+    Case("compare margins with a checkpoint that is missing", "cli", "defonet",
+         (*COMPARE_OK, "--checkpoint", "{fx}/nowhere.pt"), r"nowhere\.pt"),
+    Case("compare margins into a report that is not Markdown", "cli", "defonet",
+         override_flags(COMPARE_OK, out="{cwd}/margins.txt"), r"name it \*\.md"),
+    Case("compare margins onto an existing report", "cli", "defonet",
+         override_flags(COMPARE_OK, out="{fx}/earlier.md"), r"earlier\.md exists"),
 ]
 
 
@@ -497,6 +510,7 @@ def build_fixtures(fx: Path) -> None:
         (fx / "model16" / "generator.pt").read_bytes()[:1000])
 
     (fx / "camera.yaml").write_text(yaml.safe_dump(camera.to_dict()))
+    (fx / "earlier.md").write_text("# an earlier report\n")  # an output never overwritten
     shutil.copy(ROOT / "conf" / "maps" / "paper_route.yaml", fx / "map.yaml")
     depth = render_depth(scene.undeformed_mesh(), camera).astype(np.float32)
     assert np.isfinite(depth).any(), "the fixture camera must see the bridge"
