@@ -138,6 +138,24 @@ def tiny_model_cfg(resolution: int = 16, channels=(4, 8), tsdf_head: bool = True
             "critic": {"channels": [4, 8], "condition_layer": 1, "negative_slope": 0.2}}
 
 
+def untrained_checkpoint(path: Path, dataset, seed: int = 0) -> Path:
+    """An untrained tiny TSDF generator for `dataset` (opened), saved like a training's export
+    (its dataset hash, trained on "train"), with weights from `seed`."""
+    import torch
+
+    from defonet.data.conditions import build_encoder
+    from defonet.models.checkpoint import save_generator
+    from defonet.models.generator import build_generator
+
+    encoder = build_encoder("continuous", FIELDS, dataset.condition_matrix())
+    model_cfg = tiny_model_cfg(dataset.grid.resolution)
+    torch.manual_seed(seed)
+    return save_generator(path, build_generator(model_cfg, encoder.dim), model_cfg=model_cfg,
+                          encoder=encoder, grid=dataset.grid, output_kind="tsdf",
+                          condition_fields=FIELDS,
+                          extra={"dataset_hash": dataset.hash, "train_split": "train"})
+
+
 def comsol_options(**fields):
     """conf/source/comsol.yaml's options with `fields` changed."""
     from dataclasses import replace

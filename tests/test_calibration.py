@@ -180,24 +180,12 @@ def test_coverage_refuses_samples_the_margin_was_measured_on():
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """(dataset, uncalibrated checkpoint path): 16 train, 12 val, 10 test samples."""
-    import torch
-
-    from defonet.data.conditions import build_encoder
     from defonet.data.dataset import open_dataset
-    from defonet.models.checkpoint import save_generator
-    from defonet.models.generator import build_generator
-    from factories import FIELDS, make_dataset, tiny_model_cfg
+    from factories import make_dataset, untrained_checkpoint
 
     folder = tmp_path_factory.mktemp("calibration")
     dataset = open_dataset(make_dataset(folder / "data", n_train=16, n_val=12, n_test=10))
-    encoder = build_encoder("continuous", FIELDS, dataset.condition_matrix())
-    model_cfg = tiny_model_cfg(dataset.grid.resolution)
-    torch.manual_seed(0)
-    path = save_generator(folder / "generator.pt", build_generator(model_cfg, encoder.dim),
-                          model_cfg=model_cfg, encoder=encoder, grid=dataset.grid,
-                          output_kind="tsdf", condition_fields=FIELDS,
-                          extra={"dataset_hash": dataset.hash, "train_split": "train"})
-    return dataset, path
+    return dataset, untrained_checkpoint(folder / "generator.pt", dataset)
 
 
 def test_calibration_comes_from_the_validation_split_only(tiny, tmp_path):

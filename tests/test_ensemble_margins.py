@@ -76,26 +76,16 @@ def test_too_few_calibration_samples_give_unbounded_margins_not_invented_ones():
 @pytest.fixture(scope="module")
 def seeds(tmp_path_factory):
     """(dataset, three calibrated checkpoints of different seeds, one uncalibrated)."""
-    import torch
-
-    from defonet.data.conditions import build_encoder
     from defonet.data.dataset import open_dataset
     from defonet.models.calibration import calibrate_on_split
-    from defonet.models.checkpoint import load_generator, save_calibrated, save_generator
-    from defonet.models.generator import build_generator
-    from factories import FIELDS, make_dataset, tiny_model_cfg
+    from defonet.models.checkpoint import load_generator, save_calibrated
+    from factories import make_dataset, untrained_checkpoint
 
     folder = tmp_path_factory.mktemp("ensemble")
     dataset = open_dataset(make_dataset(folder / "data", n_train=8, n_val=12, n_test=10))
-    encoder = build_encoder("continuous", FIELDS, dataset.condition_matrix())
-    model_cfg = tiny_model_cfg(dataset.grid.resolution)
     paths = []
     for seed in range(3):
-        torch.manual_seed(seed)
-        raw = save_generator(folder / f"raw{seed}.pt", build_generator(model_cfg, encoder.dim),
-                             model_cfg=model_cfg, encoder=encoder, grid=dataset.grid,
-                             output_kind="tsdf", condition_fields=FIELDS,
-                             extra={"dataset_hash": dataset.hash, "train_split": "train"})
+        raw = untrained_checkpoint(folder / f"raw{seed}.pt", dataset, seed)
         calibration = calibrate_on_split(load_generator(raw), dataset, "val", 0.2, "relative",
                                          1.0, forbidden_splits=("train", "test"))
         paths.append(save_calibrated(raw, folder / f"seed{seed}.pt", calibration))
