@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from defonet.evaluation.significance import bootstrap_difference, comparison_line, mean_std
+from defonet.evaluation.significance import (
+    bootstrap_difference,
+    comparison_line,
+    mean_std,
+    seed_level_line,
+    welch_test,
+)
 
 
 def test_mean_std_is_the_sample_std_over_finite_values():
@@ -55,3 +61,30 @@ def test_pairing_over_samples_removes_the_samples_spread():
 def test_errors_on_other_samples_are_refused():
     with pytest.raises(ValueError, match="same samples"):
         bootstrap_difference(np.zeros((3, 40)), np.zeros((3, 39)))
+
+
+def test_welch_test_over_seed_values_matches_the_textbook_formula():
+    """Three seeds a side, well apart (surface ratios 1.3-1.75 against 2.26-2.67): the t
+    statistic with the Welch-Satterthwaite degrees of freedom, two-sided."""
+    from scipy import stats
+
+    a, b = [1.32, 1.52, 1.75], [2.30, 2.67, 2.26]
+    va, vb = np.var(a, ddof=1) / 3, np.var(b, ddof=1) / 3
+    t = (np.mean(a) - np.mean(b)) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / 2 + vb ** 2 / 2)
+    result = welch_test(a, b)
+    assert result["difference"] == pytest.approx(np.mean(a) - np.mean(b))
+    assert result["p"] == pytest.approx(2 * stats.t.sf(abs(t), df))
+    assert result["p"] < 0.05 and result["significant"]
+    line = seed_level_line("test/surface_ratio", "beta=0.95", "beta=1.0", result)
+    assert "3 and 3 seeds" in line and "significant at 5 %" in line
+
+
+def test_welch_test_keeps_overlap_and_too_few_seeds_from_counting():
+    overlapping = welch_test([0.5, 0.7, 0.9], [0.6, 0.8, 1.0])
+    assert overlapping["p"] > 0.05 and not overlapping["significant"]
+    assert "not significant" in seed_level_line("m", "a", "b", overlapping)
+    for a, b in (([0.5], [0.6, 0.8]), ([0.5, 0.5], [0.5, 0.5]), ([0.5, math.nan], [0.6, 0.7])):
+        result = welch_test(a, b)
+        assert result["p"] is None and not result["significant"]
+        assert "not testable" in seed_level_line("m", "a", "b", result)

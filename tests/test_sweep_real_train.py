@@ -128,7 +128,16 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
                 - np.mean([t.user_attrs["test/deflection_error_vox"] for t in study.trials
                            if str(t.params["beta"]) == comparison["b"]]))
     assert comparison["difference"] == pytest.approx(expected)
+    # every other test metric: the winner against the other group over the seeds' values
+    seed_level = {c["metric"]: c for c in report["seed_level_comparisons"]}
+    assert {"test/iou", "test/surface_ratio", "test/unseen_iou"} <= set(seed_level)
+    iou = seed_level["test/iou"]
+    assert (iou["a"], iou["b"]) == (report["winner"], comparison["b"])
+    assert iou["difference"] == pytest.approx(
+        np.mean(report["groups"][iou["a"]]["metrics"]["test/iou"]["values"])
+        - np.mean(report["groups"][iou["b"]]["metrics"]["test/iou"]["values"]))
     markdown = (tmp_path / "reports" / "ablation_beta.md").read_text()
+    assert "Welch" in markdown
     assert "95% bootstrap interval" in markdown and "seeds × 4 test samples" in markdown
     parent = MlflowClient(tracking_uri).get_run(result.parent_run_id)
     assert parent.data.tags["ablation.winner.beta"] == report["winner"]

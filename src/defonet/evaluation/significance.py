@@ -8,6 +8,11 @@ with replacement), then the test samples (one draw shared by both methods — th
 are scored by both, so the comparison is paired over samples). The difference is called
 significant when the interval excludes zero; with three seeds the interval is wide, which is
 the point.
+
+Metrics that have no per-sample values in the report (IoU, the realism measures, coverage) are
+compared at the seed level: one value per seed and method, Welch's t-test (unequal variances)
+on the two sets. With 3 seeds a side it has little power, so "significant" there is strong
+evidence and "not significant" is no evidence of equality.
 """
 
 from __future__ import annotations
@@ -65,3 +70,32 @@ def comparison_line(name_a: str, name_b: str, result: dict, unit: str = "voxel")
             f"{100 * result['level']:.0f}% bootstrap interval [{result['low']:+.3f}, "
             f"{result['high']:+.3f}] over {result['seeds_a']} and {result['seeds_b']} seeds × "
             f"{result['samples']} test samples — {verdict}")
+
+
+def welch_test(values_a: Sequence[float], values_b: Sequence[float],
+               level: float = LEVEL) -> dict:
+    """mean(A) − mean(B) of per-seed values with Welch's two-sided t-test; significant when
+    p < 1 − level. Needs at least 2 finite values a side with some spread (else p is None)."""
+    from scipy import stats
+
+    a = np.asarray([v for v in values_a if v is not None and math.isfinite(v)], dtype=float)
+    b = np.asarray([v for v in values_b if v is not None and math.isfinite(v)], dtype=float)
+    difference = float(a.mean() - b.mean()) if a.size and b.size else math.nan
+    p = None
+    if a.size >= 2 and b.size >= 2 and (a.std() > 0 or b.std() > 0):
+        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return {"difference": difference, "p": p, "level": level, "seeds_a": int(a.size),
+            "seeds_b": int(b.size), "significant": p is not None and p < 1 - level}
+
+
+def seed_level_line(metric: str, name_a: str, name_b: str, result: dict) -> str:
+    """One "A vs B on <metric>" sentence over seeds."""
+    if result["p"] is None:
+        verdict = "not testable (fewer than 2 seeds a side, or no spread)"
+    elif result["significant"]:
+        verdict = f"significant at {100 * (1 - result['level']):.0f} %"
+    else:
+        verdict = "not significant"
+    p = "" if result["p"] is None else f", Welch p = {result['p']:.3g}"
+    return (f"{metric}: {name_a} − {name_b} = {result['difference']:+.3g} over "
+            f"{result['seeds_a']} and {result['seeds_b']} seeds{p} — {verdict}")

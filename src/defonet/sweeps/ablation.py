@@ -4,8 +4,9 @@ For the critic's condition layer or the loss weight beta: mean ± std (sample st
 the validation and test metrics per group, the winner chosen on the *validation* mean (the
 test split only reports), and, where the trials kept their per-sample test errors, every
 pair of groups (the winner's first) with a bootstrap interval over seeds × test samples
-(evaluation.significance); written as `<dir>/<name>.json`, `.md` and `.png`, and logged on
-the study's parent run.
+(evaluation.significance); every other test metric is compared between the winner and each
+other group at the seed level (Welch's t-test). Written as `<dir>/<name>.json`, `.md` and
+`.png`, and logged on the study's parent run.
 """
 
 from __future__ import annotations
@@ -18,7 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from defonet import outputs
-from defonet.evaluation.significance import bootstrap_difference, comparison_line
+from defonet.evaluation.significance import (
+    bootstrap_difference,
+    comparison_line,
+    seed_level_line,
+    welch_test,
+)
 from defonet.sweeps.spec import SweepSpec
 from defonet.sweeps.testeval import PER_SAMPLE_KEY
 from defonet.tracking import studies as tracking
@@ -80,6 +86,28 @@ def pairwise_comparisons(errors: dict[str, np.ndarray], winner: str | None,
     return out
 
 
+def seed_level_comparisons(groups: dict, winner: str | None, metrics: Sequence[str],
+                           group_by: str) -> list[dict]:
+    """The winner against every other group on each test metric other than the per-sample
+    deflection error (which `pairwise_comparisons` covers), over the seeds' values."""
+    if winner is None:
+        return []
+    out = []
+    for metric in metrics:
+        if not metric.startswith("test/") or metric == "test/deflection_error_vox":
+            continue
+        for other in sorted(groups, key=_sort_key):
+            a = groups[winner]["metrics"].get(metric)
+            b = groups[other]["metrics"].get(metric)
+            if other == winner or a is None or b is None:
+                continue
+            result = welch_test(a["values"], b["values"])
+            out.append({"metric": metric, "a": winner, "b": other, **result,
+                        "line": seed_level_line(metric, f"{group_by}={winner}",
+                                                f"{group_by}={other}", result)})
+    return out
+
+
 def _sort_key(value: str):
     try:
         return (0, float(value))
@@ -138,6 +166,11 @@ def ablation_markdown(report: dict) -> str:
             lines += ["", "On the test split (per-sample max-deflection errors, every pair of "
                       "groups, the winner's first):", ""]
             lines += [f"- {c['line']}." for c in comparisons]
+        seed_level = report.get("seed_level_comparisons") or []
+        if seed_level:
+            lines += ["", "Other test metrics, the winner against each group over the seeds' "
+                      "values (Welch's t-test; with 3 seeds a side it has little power):", ""]
+            lines += [f"- {c['line']}." for c in seed_level]
     else:
         lines.append("No complete trial yet: no winner.")
     return "\n".join(lines) + "\n"
@@ -185,6 +218,8 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     report["comparisons"] = pairwise_comparisons(
         per_sample_errors(complete_trials, spec.report.group_by), report["winner"],
         spec.report.group_by)
+    report["seed_level_comparisons"] = seed_level_comparisons(
+        groups, report["winner"], metrics, spec.report.group_by)
     folder = Path(spec.report.dir)
     folder.mkdir(parents=True, exist_ok=True)
     json_path = folder / f"{spec.report.name}.json"
