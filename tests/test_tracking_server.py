@@ -388,6 +388,7 @@ def test_a_server_gone_for_longer_than_the_retries_fails_the_training_in_one_lin
     ("logger.http_max_retries=11", "logger.http_max_retries=11 must be between 0 and 10"),
     ("logger.http_backoff_factor_s=0.5", "logger.http_backoff_factor_s=0.5 is not a whole"),
     ("logger.http_timeout_s=0", "logger.http_timeout_s=0 must be >= 1"),
+    ("~logger.http_timeout_s", "logger.http_timeout_s is missing from the logger config"),
 ])
 def test_http_settings_out_of_mlflow_s_range_are_refused_before_any_work(override, culprit,
                                                                          tmp_path):

@@ -48,6 +48,10 @@ class HttpSettings:
     @classmethod
     def from_logger(cls, logger_cfg) -> HttpSettings:
         """The `logger.http_*` keys, checked (one `ConfigError` line naming the key)."""
+        missing = [key for key in HTTP_ENV if key not in logger_cfg]
+        if missing:  # a logger config written before these keys existed
+            raise ConfigError(f"logger.{missing[0]} is missing from the logger config (conf/"
+                              f"logger/*.yaml set {', '.join(HTTP_ENV)})")
         values = {key: _whole_number(key, logger_cfg.get(key)) for key in HTTP_ENV}
         settings = cls(values["http_max_retries"], values["http_backoff_factor_s"],
                        values["http_timeout_s"])
