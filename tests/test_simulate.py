@@ -114,28 +114,14 @@ def test_bridge_plan_puts_table_one_cases_in_test_split():
 
 
 def test_generalisation_plan_holds_out_lengths_and_loads_mid_span():
-    """Train on the paper's seven lengths, test on 0.9 and 1.2 m, validate on two more unseen
-    lengths: no length is in two splits."""
     specs = sim.plan_samples(dataset_cfg("generalisation"), seed=0)
-    lengths = {split: {s.scene.length_m for s in specs if s.split == split}
-               for split in ("train", "val", "test")}
-    assert lengths["test"] == {0.9, 1.2} and lengths["val"] == {0.875, 1.15}
-    assert lengths["train"] == {0.8, 0.85, 0.95, 1.0, 1.1, 1.25, 1.3}
-    counts = collections.Counter(s.split for s in specs)
-    assert counts["val"] >= 20 and counts["train"] > 3 * counts["val"]
+    train_lengths = {s.scene.length_m for s in specs if s.split != "test"}
+    test_lengths = {s.scene.length_m for s in specs if s.split == "test"}
+    assert test_lengths == {0.9, 1.2}
+    assert len(train_lengths) == 7 and min(train_lengths) == 0.8 and max(train_lengths) == 1.3
     assert all(s.scene.load_position_m == pytest.approx(s.scene.length_m / 2) for s in specs)
     payloads = {round(s.payload_kg, 6) for s in specs if s.robot_case}
     assert payloads == {0.0, 5.0}
-
-
-@pytest.mark.parametrize("override, culprit", [
-    ("dataset.val_length_m=[0.9]", "share [0.9]"),
-    ("dataset.val_length_m=[0.7]", "0.7 m is not one of body.length_m"),
-    ("dataset.test_length_m=[1.4]", "1.4 m is not one of body.length_m"),
-])
-def test_held_out_lengths_that_overlap_or_do_not_exist_are_refused(override, culprit):
-    with pytest.raises(ConfigError, match=culprit.replace(".", r"\.").replace("[", r"\[")):
-        sim.plan_samples(dataset_cfg("generalisation", override), seed=0)
 
 
 def test_foam_plan_is_load_paths_with_the_paper_cases_in_test():

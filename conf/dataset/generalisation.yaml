@@ -1,9 +1,5 @@
-# Scenario 3 (paper §IV-C): plywood bridges, load at mid-span. Train on the paper's seven
-# lengths 0.8, 0.85, 0.95, 1.0, 1.1, 1.25, 1.3 m; test on the unseen 0.9 and 1.2 m. Validate
-# on two more unseen lengths, 0.875 and 1.15 m (one in each test length's gap between trained
-# lengths): the epoch is then picked, and the conformal margin measured, on lengths the model
-# never saw, like the test's. (Validated on the seen lengths, the 90 % margin covered 84.8 %
-# of the test split: its samples were not like the test's.)
+# Scenario 3 (paper §IV-C): plywood bridges of nine lengths, load at mid-span. Train/val on the
+# seven lengths 0.8, 0.85, 0.95, 1.0, 1.1, 1.25, 1.3 m; test on the unseen 0.9 and 1.2 m.
 # 8 mm plywood: the robot with payload sags 1.5 cm at 0.8 m .. 6.4 cm at 1.3 m (0.7-2.9 voxels
 # of the paper's 2.2 cm grid).
 name: generalisation
@@ -11,7 +7,7 @@ scene: bridge
 n_samples: 160
 materials: [plywood]
 body:
-  length_m: [0.8, 0.85, 0.875, 0.9, 0.95, 1.0, 1.1, 1.15, 1.2, 1.25, 1.3]
+  length_m: [0.8, 0.85, 0.9, 0.95, 1.0, 1.1, 1.2, 1.25, 1.3]
   width_m: 0.3
   thickness_m: 0.008
 load:
@@ -19,14 +15,13 @@ load:
   load_position_m: midspan
   patch_m: [0.04, 0.23]
 test_length_m: [0.9, 1.2]
-val_length_m: [0.875, 1.15]
 # the paper's test cases: robot without and with payload on the held-out lengths
 cases:
   split: test
   length_m: [0.9, 1.2]
   payload_kg: [0.0, 5.0]
   load_position_m: [midspan]
-val_fraction: 0.0                     # the validation split is val_length_m's samples
+val_fraction: 0.15
 test_fraction: 0.0
 grid:
   resolution: 64

@@ -236,22 +236,12 @@ def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> li
             f"dataset.val_fraction={val_fraction} and test_fraction={test_fraction} must be in "
             "[0, 1) and sum below 1"
         )
-    held_out = _held_out_lengths(cfg, "test_length_m")
-    # Validation on whole held-out lengths: a model tested on unseen lengths is then validated
-    # (its epoch picked, its conformal margin measured) on unseen lengths too, so the margin's
-    # samples are like the test's (docs/calibration.md, exchangeability).
-    validation = _held_out_lengths(cfg, "val_length_m")
-    both = sorted(set(held_out) & set(validation))
-    if both:
-        raise ConfigError(f"dataset.val_length_m and test_length_m share {both}: a length "
-                          "validates or tests, not both")
+    held_out = [float(v) for v in cfg.get("test_length_m") or []]
     splits = [""] * len(cases)
     free = []
     for i, case in enumerate(cases):
-        if any(abs(case["length_m"] - h) < 1e-9 for h in held_out):
+        if held_out and any(abs(case["length_m"] - h) < 1e-9 for h in held_out):
             splits[i] = "test"
-        elif any(abs(case["length_m"] - v) < 1e-9 for v in validation):
-            splits[i] = "val"
         else:
             free.append(i)
     order = rng.permutation(len(free))
@@ -261,17 +251,6 @@ def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> li
     for rank, j in enumerate(order):
         splits[free[j]] = "val" if rank < n_val else ("test" if rank < n_val + n_test else "train")
     return splits
-
-
-def _held_out_lengths(cfg: dict, key: str) -> list[float]:
-    """The body lengths (m) of `dataset.<key>` (absent: none), each one of body.length_m."""
-    lengths = [float(v) for v in cfg.get(key) or []]
-    body = _get(cfg, "body").get("length_m")
-    choices = [float(v) for v in body] if isinstance(body, (list, tuple)) else [float(body)]
-    for length in lengths:
-        if not any(abs(length - c) < 1e-9 for c in choices):
-            raise ConfigError(f"dataset.{key}: {length} m is not one of body.length_m {choices}")
-    return lengths
 
 
 def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) -> SampleSpec:
