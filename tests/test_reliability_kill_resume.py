@@ -253,3 +253,8 @@ def test_killed_sweep_with_real_training_fails_the_trial_and_finishes_the_study(
     runs = all_runs(client)
     assert runs and all(r.info.status != "RUNNING" for r in runs)
     assert client.get_run(killed.user_attrs["mlflow_run_id"]).info.status == "FAILED"
+    # its retry inherited the killed trial's user attrs, but not the verdict that it was killed
+    (retry,) = [t for t in trials if t.system_attrs.get("failed_trial") == killed.number]
+    assert killed.number != retry.number and retry.state == TrialState.COMPLETE
+    assert trials[0].user_attrs["killed"] is True and retry.user_attrs["killed"] is False
+    assert retry.user_attrs["mlflow_run_id"] != killed.user_attrs["mlflow_run_id"]

@@ -550,6 +550,10 @@ class _TrialContext:
         self.current, self.last_trial = trial, None
         for key, value in worker_identity().items():
             trial.set_user_attr(key, value)
+        if trial.user_attrs.get(KILLED_ATTR):
+            # A retry starts with its killed predecessor's user attrs (Optuna's retry callback
+            # copies them): this trial was not killed, and a genuine failure of it must count.
+            trial.set_user_attr(KILLED_ATTR, False)
         from optuna_integration import PyTorchLightningPruningCallback
 
         if not _has_slot(study, trial, n_trials):
