@@ -70,6 +70,7 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
     means = {k: g["metrics"]["val/deflection_error_vox"]["mean"] for k, g in report["groups"].items()}
     assert report["winner"] == min(means, key=means.get)
     assert {"test/deflection_error_vox", "test/iou"} <= set(report["groups"]["1"]["metrics"])
+    assert "margins" not in report  # report.margins is the seed sets' option
 
     client = MlflowClient(tracking_uri)
     parent = client.get_run(result.parent_run_id)
@@ -91,6 +92,7 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
     spec, tracking_uri = tiny_ablation(tmp_path, "beta_ablation",
                                        "sweep.params.beta.choices=[0.95,1.0]",
                                        "sweep.params.seed.choices=[0,1]",
+                                       "sweep.report.margins=true",
                                        train_extra=("calibration.alpha=0.5",))
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
@@ -136,8 +138,15 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
     assert iou["difference"] == pytest.approx(
         np.mean(report["groups"][iou["a"]]["metrics"]["test/iou"]["values"])
         - np.mean(report["groups"][iou["b"]]["metrics"]["test/iou"]["values"]))
+    # each group's two seeds against their ensemble, on the same test samples the trials saw
+    for beta, margins in report["margins"].items():
+        single, mean, spread = margins["rows"]
+        assert (mean["method"], spread["method"]) == ("ensemble mean", "ensemble spread")
+        assert margins["members"] == 2 and margins["test_n"] == SPLITS["test"]
+        assert single["coverage"] == pytest.approx(np.mean(
+            [t.user_attrs["test/coverage"] for t in study.trials if str(t.params["beta"]) == beta]))
     markdown = (tmp_path / "reports" / "ablation_beta.md").read_text()
-    assert "Welch" in markdown
+    assert "Welch" in markdown and "## Margins: beta = 1.0" in markdown
     assert "95% bootstrap interval" in markdown and "seeds × 4 test samples" in markdown
     parent = MlflowClient(tracking_uri).get_run(result.parent_run_id)
     assert parent.data.tags["ablation.winner.beta"] == report["winner"]

@@ -34,3 +34,4 @@ report:
   dir: reports
   metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou,
             test/unseen_iou, test/surface_ratio]
+  margins: false                      # true: each group's seeds' margins against their ensemble's

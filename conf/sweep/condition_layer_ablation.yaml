@@ -30,3 +30,4 @@ report:
   name: ablation_condition_layer
   dir: reports
   metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou]
+  margins: false                      # true: each group's seeds' margins against their ensemble's

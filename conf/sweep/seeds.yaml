@@ -18,3 +18,4 @@ report:
   name: seeds_${..experiment}
   metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou,
             test/unseen_iou, test/surface_ratio, test/coverage, test/interval_width_cm]
+  margins: true                       # each method's 3 seeds against their ensemble (docs/calibration.md)

@@ -150,12 +150,12 @@ def compare_margins(members: Sequence, dataset) -> dict:
             else None}
 
 
-def margins_markdown(result: dict, title: str) -> str:
+def margins_table(result: dict) -> list[str]:
+    """The comparison as Markdown lines: what was compared, the table, the tightest."""
     def cm(value):
         return "unbounded" if value is None else f"{value:.2f}"
 
-    lines = [f"# {title}", "",
-             f"{result['members']} seeds, {100 * result['nominal']:.0f} % split-conformal "
+    lines = [f"{result['members']} seeds, {100 * result['nominal']:.0f} % split-conformal "
              f"margins ({result['score']} score) calibrated on the same "
              f"{result['calibration_n']} {result['calibration_split']!r} samples, measured on "
              f"the {result['test_n']} test samples.", "",
@@ -177,4 +177,8 @@ def margins_markdown(result: dict, title: str) -> str:
         lines += ["", f"Tightest at the same nominal level: **{result['tightest']}** (by mean "
                   "width; read its coverage beside it: a margin that covers less than the "
                   "level on the test split is not tighter for free)."]
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def margins_markdown(result: dict, title: str) -> str:
+    return "\n".join([f"# {title}", "", *margins_table(result)]) + "\n"

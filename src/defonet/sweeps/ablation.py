@@ -5,8 +5,9 @@ the validation and test metrics per group, the winner chosen on the *validation*
 test split only reports), and, where the trials kept their per-sample test errors, every
 pair of groups (the winner's first) with a bootstrap interval over seeds × test samples
 (evaluation.significance); every other test metric is compared between the winner and each
-other group at the seed level (Welch's t-test). Written as `<dir>/<name>.json`, `.md` and
-`.png`, and logged on the study's parent run.
+other group at the seed level (Welch's t-test). With `report.margins` (seed sets), each
+group's seeds' own calibrated margins are set against their ensemble's (`seed_margins`).
+Written as `<dir>/<name>.json`, `.md` and `.png`, and logged on the study's parent run.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from defonet import outputs
+from defonet.evaluation.ensemble import margins_table
 from defonet.evaluation.significance import (
     bootstrap_difference,
     comparison_line,
@@ -108,6 +110,27 @@ def seed_level_comparisons(groups: dict, winner: str | None, metrics: Sequence[s
     return out
 
 
+def seed_margins(spec: SweepSpec, groups: dict) -> dict:
+    """Per group: its seeds' own margins against their ensemble's (`evaluation.ensemble`), from
+    the trials' `generator.pt` on the experiment's dataset; why not, where it cannot be done."""
+    from defonet.data.dataset import open_dataset
+    from defonet.errors import UserError
+    from defonet.evaluation.ensemble import compare_margins
+    from defonet.models.checkpoint import load_generator
+    from defonet.sweeps.runner import compose_train
+
+    dataset = open_dataset(str(compose_train(spec, []).data.path))
+    out = {}
+    for key in sorted(groups, key=_sort_key):
+        paths = [Path(spec.output_dir) / spec.study_name / f"trial_{n:04d}" / "generator.pt"
+                 for n in groups[key]["trials"]]
+        try:
+            out[key] = compare_margins([load_generator(p) for p in paths], dataset)
+        except UserError as exc:  # a seed too few, an uncalibrated or missing checkpoint
+            out[key] = {"skipped": str(exc)}
+    return out
+
+
 def _sort_key(value: str):
     try:
         return (0, float(value))
@@ -173,6 +196,11 @@ def ablation_markdown(report: dict) -> str:
             lines += [f"- {c['line']}." for c in seed_level]
     else:
         lines.append("No complete trial yet: no winner.")
+    for key, result in (report.get("margins") or {}).items():
+        lines += ["", f"## Margins: {report['group_by']} = {key}, each seed's own against the "
+                  "seeds' ensemble", ""]
+        lines += ([f"Not compared: {result['skipped']}."] if "skipped" in result
+                  else margins_table(result))
     return "\n".join(lines) + "\n"
 
 
@@ -220,6 +248,8 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
         spec.report.group_by)
     report["seed_level_comparisons"] = seed_level_comparisons(
         groups, report["winner"], metrics, spec.report.group_by)
+    if spec.report.margins:
+        report["margins"] = seed_margins(spec, groups)
     folder = Path(spec.report.dir)
     folder.mkdir(parents=True, exist_ok=True)
     json_path = folder / f"{spec.report.name}.json"

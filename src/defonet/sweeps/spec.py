@@ -106,6 +106,8 @@ class ReportSpec:
     name: str
     dir: str
     metrics: tuple[str, ...]
+    #: also compare each group's seeds' own margins with their ensemble's (evaluation.ensemble)
+    margins: bool
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,8 @@ def sweep_spec_from_config(cfg: DictConfig | Mapping) -> SweepSpec:
     pruner = spec_from_mapping(PrunerSpec, raw["pruner"], "sweep.pruner")
     report = raw.get("report")
     if report is not None and not isinstance(report, Mapping):
-        raise ConfigError("sweep.report must be null or a mapping with group_by, name, dir, metrics")
+        raise ConfigError("sweep.report must be null or a mapping with group_by, name, dir, "
+                          "metrics, margins")
     report = None if report is None else spec_from_mapping(ReportSpec, report, "sweep.report")
     values = {k: v for k, v in raw.items() if k not in ("params", "pruner", "report")}
     if values.get("train_conf_dir") is not None:
