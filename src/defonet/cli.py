@@ -321,10 +321,7 @@ def cmd_calibrate(args) -> int:
         raise UserError("--score relative needs a positive --scale-floor-voxels (e.g. 1)")
     loaded = load_generator(args.checkpoint)
     dataset = open_dataset(args.dataset)
-    trained_on = loaded.extra.get("dataset_hash")
-    if trained_on is not None and trained_on != dataset.hash:
-        raise UserError(f"{args.checkpoint} was trained on dataset {str(trained_on)[:12]}, "
-                        f"{args.dataset} is {dataset.hash[:12]}: calibrate on its own dataset")
+    _require_trained_on(loaded, args.checkpoint, dataset, args.dataset, "calibrate on")
     calibration = calibrate_on_split(loaded, dataset, args.split, args.alpha, args.score,
                                      0.0 if floor is None else floor, args.group_by,
                                      forbidden_splits=_non_calibration_splits(loaded))
@@ -353,10 +350,7 @@ def cmd_compare_margins(args) -> int:
     members = []
     for path in args.checkpoint:
         loaded = load_generator(path)
-        trained_on = loaded.extra.get("dataset_hash")
-        if trained_on is not None and trained_on != dataset.hash:
-            raise UserError(f"{path} was trained on dataset {str(trained_on)[:12]}, "
-                            f"{args.dataset} is {dataset.hash[:12]}: use its own dataset")
+        _require_trained_on(loaded, path, dataset, args.dataset, "use")
         members.append(loaded)
     result = compare_margins(members, dataset)
     result["checkpoints"] = [str(p) for p in args.checkpoint]
@@ -367,6 +361,14 @@ def cmd_compare_margins(args) -> int:
     print(text, end="")
     print(f"wrote {args.out} and {json_path}")
     return 0
+
+
+def _require_trained_on(loaded, path: Path, dataset, dataset_arg: Path, verb: str) -> None:
+    """Refuse a checkpoint whose header names another training dataset than `dataset`."""
+    trained_on = loaded.extra.get("dataset_hash")
+    if trained_on is not None and trained_on != dataset.hash:
+        raise UserError(f"{path} was trained on dataset {str(trained_on)[:12]}, "
+                        f"{dataset_arg} is {dataset.hash[:12]}: {verb} its own dataset")
 
 
 def _non_calibration_splits(loaded) -> tuple[str, ...]:

@@ -35,6 +35,7 @@ from defonet.models.calibration import (
     readouts_m,
     scale_m,
     scores,
+    within,
 )
 from defonet.outputs import finite_or_none  # null = +inf (too few samples)
 
@@ -67,11 +68,6 @@ class Margin:
                 "unbounded": int(np.sum(~np.isfinite(self.half_width_m)))}
 
 
-def covers(mean_m, half_width_m, fem_m) -> np.ndarray:
-    error = np.abs(np.asarray(mean_m) - np.asarray(fem_m))
-    return np.where(np.isfinite(error), error, np.inf) <= half_width_m
-
-
 def ensemble_margins(calibration: Calibration, cal_readouts_m: np.ndarray, cal_fem_m,
                      test_readouts_m: np.ndarray, test_fem_m) -> list[Margin]:
     """The ensemble mean's and the ensemble spread's margins at the members' level, score and
@@ -84,9 +80,9 @@ def ensemble_margins(calibration: Calibration, cal_readouts_m: np.ndarray, cal_f
     q_spread = conformal_quantile(spread_scores(cal_mean, spread_m(cal_readouts_m), cal_fem_m,
                                                 floor_m), alpha)
     half_spread = q_spread * (spread_m(test_readouts_m) + floor_m)
-    return [Margin("ensemble mean", q_mean, half_mean, covers(test_mean, half_mean, test_fem_m)),
+    return [Margin("ensemble mean", q_mean, half_mean, within(test_mean, test_fem_m, half_mean)),
             Margin("ensemble spread", q_spread, half_spread,
-                   covers(test_mean, half_spread, test_fem_m))]
+                   within(test_mean, test_fem_m, half_spread))]
 
 
 def member_margin(calibration: Calibration, readout_m, fem_m, conditions) -> Margin:

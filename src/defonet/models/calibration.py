@@ -250,5 +250,11 @@ def covered(calibration: Calibration, predicted_m, fem_m, conditions=None) -> np
     conditions = conditions if conditions is not None else [None] * len(predicted)
     half = np.asarray([calibration.half_width_m(p, c) for p, c in zip(predicted, conditions,
                                                                        strict=True)])
-    error = np.abs(predicted - fem)
-    return np.where(np.isfinite(error), error, np.inf) <= half
+    return within(predicted, fem, half)
+
+
+def within(predicted_m, fem_m, half_width_m) -> np.ndarray:
+    """Per sample: is the FEM value inside predicted ± half-width? (An unreadable prediction
+    or FEM value is outside every interval but an unbounded one.)"""
+    error = np.abs(np.asarray(predicted_m, dtype=float) - np.asarray(fem_m, dtype=float))
+    return np.where(np.isfinite(error), error, np.inf) <= half_width_m
