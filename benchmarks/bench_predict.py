@@ -48,8 +48,8 @@ class PrimaryOutput(torch.nn.Module):
         self.generator = generator
         self.key = "tsdf" if generator.spec.tsdf_head else "logits"
 
-    def forward(self, occupancy, condition):
-        return self.generator(occupancy, condition)[self.key]
+    def forward(self, occupancy, condition):  # the one head a prediction reads, as Predictor
+        return self.generator(occupancy, condition, (self.key,))[self.key]
 
 
 def model_spec(name: str) -> dict:
@@ -421,6 +421,11 @@ def torch_runner(module, autocast: bool = False, channels_last: bool = False):
     return run
 
 
+def onednn_head(module: PrimaryOutput) -> PrimaryOutput:
+    module.generator.subpixel_head = False
+    return module
+
+
 def onnx_runner(module, batch1, threads: int, notes: list[str], name: str):
     session, export_s, size = onnx_session(module, batch1, threads)
     notes.append(f"- ONNX export of {name}: {export_s:.1f} s, {size / 1e6:.1f} MB (opset 17, "
@@ -473,6 +478,9 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
         ("compact, max-pool downsampling (paper style)",
          torch_runner(fresh(dict(compact_spec, downsampling="maxpool"))), None, False),
         ("slim 8/16/32/64 channels fp32", torch_runner(fresh(slim_spec)), "slim", True),
+        # the same network before models.subpixel: oneDNN's transposed conv at the 64³ level
+        ("slim, oneDNN 64³ level (before the sub-pixel head)",
+         torch_runner(onednn_head(fresh(slim_spec))), "slim", True),
         ("slim + bf16 + channels-last",
          torch_runner(fresh(slim_spec), autocast=True, channels_last=True), "slim", True),
         ("slim ONNX Runtime", onnx_runner(fresh(slim_spec), batch1, args.threads, notes, "slim"),

@@ -295,3 +295,26 @@ def test_a_kernel_2_head_emits_one_block_per_input_voxel():
 def test_an_unknown_head_kernel_is_refused():
     with pytest.raises(ConfigError, match="head_kernel"):
         generator_spec(head_kernel=3)
+
+
+def test_one_head_is_the_same_output_as_both():
+    """A prediction reads one head; at inference the other's channel is not computed."""
+    torch.manual_seed(1)
+    generator = _small(resolution=32, decoder_coordinates=True, decoder_condition=True)
+    x = (torch.rand(2, 1, 32, 32, 32) > 0.7).float()
+    c = torch.rand(2, 2)
+    for training in (True, False):
+        generator.train(training)
+        with torch.set_grad_enabled(training):
+            both = generator(x, c)
+            for head in ("logits", "tsdf"):
+                alone = generator(x, c, (head,))
+                assert list(alone) == [head]
+                torch.testing.assert_close(alone[head], both[head], rtol=1e-5, atol=1e-5)
+            swapped = generator(x, c, ("tsdf", "logits"))
+            torch.testing.assert_close(swapped["logits"], both["logits"], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="not a selection"):
+        generator(x, c, ("sdf",))
+    occupancy_only = _small(resolution=32, tsdf_head=False)
+    with pytest.raises(ValueError, match="not a selection"):
+        occupancy_only(x, c, ("tsdf",))

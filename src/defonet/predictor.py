@@ -290,11 +290,10 @@ class Predictor:
         if self._fast_generator is None:
             self._fast_generator = self.loaded.generator.eval().to(
                 memory_format=torch.channels_last_3d)
+        head = "tsdf" if self.loaded.output_kind == "tsdf" else "logits"
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-            out = self._fast_generator(grids, encoded)
-        if self.loaded.output_kind == "tsdf":
-            return out["tsdf"].float().numpy()
-        return torch.sigmoid(out["logits"].float()).numpy()
+            out = self._fast_generator(grids, encoded, (head,))[head].float()
+        return out.numpy() if head == "tsdf" else torch.sigmoid(out).numpy()
 
     @property
     def grid(self) -> GridSpec:

@@ -142,11 +142,12 @@ class LoadedGenerator:
         return grids, conditions
 
     @torch.no_grad()
-    def _forward(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> dict:
+    def _forward(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray,
+                 heads: tuple[str, ...] | None = None) -> dict:
         grids, conditions = self._check_input(input_occupancy, raw_conditions)
         encoded = torch.from_numpy(self.encoder.encode(conditions))
         self.generator.eval()
-        return self.generator(torch.from_numpy(grids.astype(np.float32)), encoded)
+        return self.generator(torch.from_numpy(grids.astype(np.float32)), encoded, heads)
 
     def predict_all(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> dict:
         """Every head: `occupancy` probability and, with the TSDF head, `tsdf` (voxel units)."""
@@ -158,10 +159,12 @@ class LoadedGenerator:
 
     def predict(self, input_occupancy: np.ndarray, raw_conditions: np.ndarray) -> np.ndarray:
         """The primary output (B, R, R, R): occupancy probability or TSDF in voxel units (the
-        other head is not computed: a TSDF model's sigmoid costs ~1 ms of a 64³ prediction)."""
-        out = self._forward(input_occupancy, raw_conditions)
+        other head is not computed: for a TSDF model its channel of the 64³ level and its
+        sigmoid were ~2.5 ms of a prediction)."""
         if self.output_kind == "tsdf":
+            out = self._forward(input_occupancy, raw_conditions, ("tsdf",))
             return out["tsdf"].numpy().astype(np.float32, copy=False)
+        out = self._forward(input_occupancy, raw_conditions, ("logits",))
         return torch.sigmoid(out["logits"]).numpy().astype(np.float32, copy=False)
 
     def occupancy(self, output: np.ndarray) -> np.ndarray:

@@ -31,11 +31,14 @@ from torch import nn
 
 from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
+from defonet.models.subpixel import conv_transpose3d_by_phases, tap_matrices
 
 DOWNSAMPLING = ("maxpool", "strided")
 #: The last decoder level's transposed-conv kernel: 4 (padding 1, the paper's, overlapping) or 2
 #: (no overlap: each input voxel emits its own 2³ block, 8× fewer FLOPs at full resolution).
 HEAD_KERNELS = (4, 2)
+#: The outputs, in the order of the last level's channels (the TSDF only with its head).
+HEADS = ("logits", "tsdf")
 
 
 @dataclass(frozen=True)
@@ -144,6 +147,10 @@ def coordinate_channels(like: torch.Tensor) -> torch.Tensor:
 
 
 class Generator(nn.Module):
+    #: Inference runs the full-resolution level as matrix products (models.subpixel); False
+    #: keeps oneDNN's transposed convolution there (the benchmark times both).
+    subpixel_head = True
+
     def __init__(self, spec: GeneratorSpec):
         super().__init__()
         self.spec = spec
@@ -191,64 +198,102 @@ class Generator(nn.Module):
         return self.from_latent(latent).view(-1, self.spec.channels[-1], r, r, r)
 
     def decode(self, h: torch.Tensor, skips: Sequence[torch.Tensor],
-               condition: torch.Tensor | None = None) -> torch.Tensor:
-        """Raw head channels (B, heads, R, R, R) from the bottleneck output and the skips."""
+               condition: torch.Tensor | None = None,
+               head_channels: tuple[int, ...] | None = None) -> torch.Tensor:
+        """Raw head channels (B, heads, R, R, R) from the bottleneck output and the skips;
+        only `head_channels` of them (indices into HEADS) when given."""
         # Inference skips the coordinate channels' convolution: it is the same tensor every call.
         cached = self.spec.decoder_coordinates and not (self.training or torch.is_grad_enabled())
+        last = len(self.decoder) - 1
         for i, (layer, skip) in enumerate(zip(self.decoder, reversed(skips))):
             if self.film is not None:
                 h = self.film[i](h, condition)
             if cached:
-                h = self._decode_level_cached(i, layer, torch.cat([h, skip], dim=1))
+                h = self._decode_level_cached(i, layer, [h, skip],
+                                              head_channels if i == last else None)
             else:
                 parts = [h, skip]
                 if self.spec.decoder_coordinates:
                     parts.append(coordinate_channels(h))
                 h = layer(torch.cat(parts, dim=1))
-            if i < len(self.decoder) - 1:
+                if i == last and head_channels is not None:
+                    h = h[:, list(head_channels)]
+            if i < last:
                 h = torch.relu(h)
         return h
 
     def _decode_level_cached(self, i: int, layer: nn.ConvTranspose3d,
-                             features: torch.Tensor) -> torch.Tensor:
-        """`layer(cat[features, coordinates])` as `conv(features) + conv(coordinates)`: the
+                             parts: Sequence[torch.Tensor],
+                             out_channels: tuple[int, ...] | None = None) -> torch.Tensor:
+        """`layer(cat[*parts, coordinates])` as `conv(cat(parts)) + conv(coordinates)`: the
         convolution is linear in its input channels and the coordinates are constant, so their
         term is computed once per weight version, dtype and device. Besides the work saved,
         the feature convolution then has a multiple-of-8 channel count, which oneDNN blocks
-        well (reports/benchmark.md: slim bf16 8.7 -> 7.2 ms). Results agree to float rounding."""
-        n = features.shape[1]
-        weight = layer.weight
+        well (reports/benchmark.md: slim bf16 8.7 -> 7.2 ms). Results agree to float rounding.
+
+        The full-resolution level in fp32 runs as matrix products instead
+        (models.subpixel: its 2-channel output is what oneDNN blocks worst, 9.8 -> 3.6 ms on
+        an AVX2 EPYC); under bf16 autocast oneDNN's own kernel stays (AMX runs it well).
+        `out_channels`: only these of the layer's outputs (a prediction that needs one head)."""
+        features = parts[0]
+        n = sum(part.shape[1] for part in parts)
+        weight, bias = layer.weight, layer.bias
         # autocast runs the convolution in its own dtype: cache the term in that dtype
         dtype = (torch.get_autocast_dtype(features.device.type)
                  if torch.is_autocast_enabled(features.device.type) else features.dtype)
-        key = (i, weight._version, weight.data_ptr(), dtype, features.device)
+        level = (i, out_channels)
+        key = (level, weight._version, weight.data_ptr(), dtype, features.device,
+               self.subpixel_head)
+        if out_channels is not None:
+            weight, bias = weight[:, list(out_channels)], bias[list(out_channels)]
         cache = self.__dict__.setdefault("_coordinate_terms", {})
-        term = cache.get(key)
-        if term is None:
-            for stale in [k for k in cache if k[0] == i]:
+        entry = cache.get(key)
+        if entry is None:
+            for stale in [k for k in cache if k[0] == level]:
                 del cache[stale]
             coordinates = coordinate_channels(features[:1, :1].float())
             term = nn.functional.conv_transpose3d(
-                coordinates, weight[n:], layer.bias, stride=layer.stride, padding=layer.padding)
-            cache[key] = term = term.to(dtype)
-        out = nn.functional.conv_transpose3d(features, weight[:n], None, stride=layer.stride,
-                                             padding=layer.padding)
+                coordinates, weight[n:], bias, stride=layer.stride, padding=layer.padding)
+            by_phases = (self.subpixel_head and i == len(self.decoder) - 1
+                         and layer.kernel_size == (4, 4, 4) and dtype == torch.float32)
+            taps = tap_matrices(weight[:n].detach()) if by_phases else None
+            cache[key] = entry = (term.to(dtype), taps)
+        term, taps = entry
+        if taps is not None:
+            return conv_transpose3d_by_phases(parts, taps, offset=term)
+        out = nn.functional.conv_transpose3d(torch.cat(list(parts), dim=1), weight[:n], None,
+                                             stride=layer.stride, padding=layer.padding)
         return out + term.to(out.dtype)
 
-    def forward(self, occupancy: torch.Tensor, condition: torch.Tensor) -> dict[str, torch.Tensor]:
+    @property
+    def heads(self) -> tuple[str, ...]:
+        """The outputs, in the order of the last level's channels."""
+        return HEADS[:self.n_heads]
+
+    def forward(self, occupancy: torch.Tensor, condition: torch.Tensor,
+                heads: Sequence[str] | None = None) -> dict[str, torch.Tensor]:
         """`occupancy` (B, 1, R, R, R) or (B, R, R, R); `condition` (B, condition_dim).
 
         Returns `logits` (B, R, R, R) of occupancy and, with the TSDF head, `tsdf` in voxel
         units (tanh-bounded to about ±truncation, like the dataset's clipped targets).
+        `heads`: only these outputs (a prediction reads one; the other's channel of the
+        full-resolution level is then not computed at inference).
         """
+        wanted = self.heads if heads is None else tuple(heads)
+        unknown = [h for h in wanted if h not in self.heads]
+        if unknown or not wanted:
+            raise ValueError(f"heads {list(wanted)} are not a selection of {list(self.heads)}")
+        channels = None if wanted == self.heads else tuple(self.heads.index(h) for h in wanted)
         if occupancy.dim() == 4:
             occupancy = occupancy.unsqueeze(1)
         skips = self.encode(occupancy)
-        raw = self.decode(self.bottleneck(skips[-1], condition), skips, condition)
-        out = {"logits": raw[:, 0]}
-        if self.spec.tsdf_head:
-            # 10 % headroom so the clipped targets (exactly ±truncation) stay reachable.
-            out["tsdf"] = 1.1 * self.spec.truncation_voxels * torch.tanh(raw[:, 1])
+        raw = self.decode(self.bottleneck(skips[-1], condition), skips, condition, channels)
+        out = {}
+        for k, name in enumerate(wanted):
+            if name == "logits":
+                out[name] = raw[:, k]
+            else:  # 10 % headroom so the clipped targets (exactly ±truncation) stay reachable.
+                out[name] = 1.1 * self.spec.truncation_voxels * torch.tanh(raw[:, k])
         return out
 
 

@@ -1,0 +1,91 @@
+"""A stride-2 transposed convolution as eight matrix products (its sub-pixel decomposition).
+
+`conv_transpose3d(x, w, stride=2, padding=1)` with a 4³ kernel writes output voxel 2m + p
+along each axis (phase p ∈ {0, 1}) from the two inputs m − 1 + p + t (tap t ∈ {0, 1}), through
+kernel index k = 3 − p − 2t. So with the input zero-padded by one voxel, every output phase
+is a 2³ correlation over the same padded grid, and all eight phases together are, per tap,
+one (8·C_out × C_in) matrix times the padded input shifted by that tap. Flattened, that shift
+is an offset: the shifted input is a strided view of the padded one, so the eight products
+need no im2col copy, and the phases are interleaved into the output once at the end.
+
+Why: the generator's full-resolution level (16 → 2 channels, 32³ → 64³) is a third of its
+FLOPs but, in oneDNN on an AVX2 CPU, two thirds of its time (a 2-channel output blocks
+poorly; reports/benchmark.md). As matrix products it runs at BLAS speed. The result is the
+same linear map, equal to float rounding (tests/test_subpixel.py); inference only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+#: kernel index of (phase p, tap t) along one axis: k = 3 − p − 2t
+_KERNEL_INDEX = torch.tensor([[3, 1], [2, 0]])
+
+
+def tap_matrices(weight: torch.Tensor) -> torch.Tensor:
+    """A ConvTranspose3d weight (C_in, C_out, 4, 4, 4) as (8 taps, 8 phases · C_out, C_in):
+    taps and phases ordered (x, y, z), the rows phase-major."""
+    if weight.dim() != 5 or tuple(weight.shape[2:]) != (4, 4, 4):
+        raise ValueError(f"expected a (C_in, C_out, 4, 4, 4) weight, got {tuple(weight.shape)}")
+    c_in, c_out = weight.shape[:2]
+    k = _KERNEL_INDEX.to(weight.device)
+    # (C_in, C_out, px, tx, py, ty, pz, tz) by indexing each kernel axis with [phase][tap]
+    per_phase_tap = weight[:, :, k][:, :, :, :, k][:, :, :, :, :, :, k]
+    return (per_phase_tap.permute(3, 5, 7, 2, 4, 6, 1, 0)  # tx ty tz px py pz C_out C_in
+            .reshape(8, 8 * c_out, c_in).contiguous())
+
+
+def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor,
+                               offset: torch.Tensor | None = None) -> torch.Tensor:
+    """`conv_transpose3d(cat(parts, dim=1), w, stride=2, padding=1) + offset` with
+    `taps = tap_matrices(w)`: the parts (B, C_i, R, R, R), R the same along each axis, are
+    copied straight into the zero-padded input (no concatenated copy), and `offset` (a bias,
+    or any (B or 1, C_out, 2R, 2R, 2R) term) is added while the phases are interleaved
+    (no extra pass over the output); the result is (B, C_out, 2R, 2R, 2R)."""
+    first = parts[0]
+    batch, r = first.shape[0], first.shape[-1]
+    c_in = sum(part.shape[1] for part in parts)
+    if any(tuple(part.shape[2:]) != (r, r, r) or part.shape[0] != batch for part in parts) \
+            or taps.shape[2] != c_in:
+        raise ValueError(f"inputs {[tuple(part.shape) for part in parts]} do not fit tap "
+                         f"matrices {tuple(taps.shape)}")
+    rows, c_out = taps.shape[1], taps.shape[1] // 8
+    p = r + 2  # the padded side
+    padded = first.new_zeros(batch, c_in, p, p, p)
+    start = 0
+    for part in parts:
+        padded[:, start:start + part.shape[1], 1:-1, 1:-1, 1:-1] = part
+        start += part.shape[1]
+    padded = padded.view(batch, c_in, p**3)
+    # each tap's shift of the flattened padded grid
+    shifts = [(tx * p + ty) * p + tz for tx in (0, 1) for ty in (0, 1) for tz in (0, 1)]
+    # Phase sums at every padded position whose 2³ window lies inside the padded grid
+    # (the last few are never read); the tail stays allocated so the view below is cubic.
+    n = p**3 - shifts[-1]
+    phases = first.new_empty(batch, rows, p**3)
+    for sums, grid in zip(phases, padded, strict=True):
+        # 2-D products accumulated in place: a (rows × n) strided view is a BLAS operand as
+        # it is, where batched matmul + add, or mm(out=) into the view, copied (4.6 and 3.7
+        # against 2.0 ms for the 64³ level). beta=0: the first product ignores the garbage.
+        head = sums[:, :n]
+        for tap, shift in zip(taps, shifts, strict=True):
+            head.addmm_(tap, grid[:, shift:shift + n], beta=0 if shift == 0 else 1)
+    # out[b, c, 2m + px, 2n + py, 2l + pz] = phase (px, py, pz) at padded (m + px, n + py, l + pz)
+    grid = phases.view(batch, 2, 2, 2, c_out, p, p, p)
+    out = first.new_empty(batch, c_out, 2 * r, 2 * r, 2 * r)
+    interleaved = out.view(batch, c_out, r, 2, r, 2, r, 2)
+    if offset is not None:  # viewed like `interleaved`, a bias broadcast over the phases
+        offset = (offset.reshape(-1, c_out, r, 2, r, 2, r, 2) if offset.dim() == 5 else
+                  offset.view(1, c_out, 1, 1, 1, 1, 1, 1).expand(1, c_out, 1, 2, 1, 2, 1, 2))
+    for px in (0, 1):
+        for py in (0, 1):
+            for pz in (0, 1):
+                phase = grid[:, px, py, pz, :, px:px + r, py:py + r, pz:pz + r]
+                target = interleaved[:, :, :, px, :, py, :, pz]
+                if offset is None:
+                    target.copy_(phase)
+                else:
+                    torch.add(phase, offset[:, :, :, px, :, py, :, pz], out=target)
+    return out
