@@ -318,3 +318,11 @@ def test_one_head_is_the_same_output_as_both():
     occupancy_only = _small(resolution=32, tsdf_head=False)
     with pytest.raises(ValueError, match="not a selection"):
         occupancy_only(x, c, ("tsdf",))
+
+
+def test_the_tsdf_bound_is_tanh():
+    from defonet.models.generator import bounded
+
+    x = torch.linspace(-30, 30, 20001)
+    torch.testing.assert_close(bounded(x, 3.3), 3.3 * torch.tanh(x), rtol=0, atol=1e-6)
+    assert float(bounded(torch.tensor(0.0), 3.3)) == 0.0
