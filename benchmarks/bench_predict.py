@@ -158,22 +158,29 @@ def openvino_request(module, batch1, threads: int, hint: str):
 def bench_fem(reps: int) -> dict:
     """FEM solve times. `cold`: the first solve of a body in this process (mesh, assembly,
     factorisation): what a robot meeting a new bridge pays. `warm`: later solves of the same
-    body under another load, which physics.fem serves from its cached factorisation."""
+    body under another load, which physics.fem serves from its cached factorisation (planks
+    and the linear foam patch; the wheel in hyperfoam has none: each solve is a load path)."""
     from defonet.physics.fem import solve
     from defonet.physics.loads import robot_weight_n, wheel_force_n
-    from defonet.physics.scenes import BridgeScene, FoamScene
+    from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene
 
-    cases = {
-        "bridge 0.6 m plywood, 5 kg at 0.3 m": lambda k: BridgeScene(
-            0.6, 0.3, 0.006, "plywood", robot_weight_n(5.0) * (1 + 0.01 * k), 0.3),
-        "foam 5 cm, castor 5 kg": lambda k: FoamScene(
+    cases = {  # name: (scene for rep k, whether later solves reuse a factorisation)
+        "bridge 0.6 m plywood, 5 kg at 0.3 m": (lambda k: BridgeScene(
+            0.6, 0.3, 0.006, "plywood", robot_weight_n(5.0) * (1 + 0.01 * k), 0.3), True),
+        # the foam dataset's physics (conf/dataset/foam.yaml): the rigid castor pressed into an
+        # 8 cm hyperfoam board, finite strain, from no load to the given force
+        "foam 8 cm, castor 5 kg, rigid wheel in hyperfoam (the foam dataset's)": (
+            lambda k: WheelOnFoamScene(0.4, 0.4, 0.08, "pu_foam_soft", "castor",
+                                       wheel_force_n("castor", 5.0) * (1 + 0.01 * k), 0.2),
+            False),
+        "foam 5 cm, castor 5 kg, linear patch model (superseded)": (lambda k: FoamScene(
             0.3, 0.3, 0.05, "pu_foam_soft", wheel_force_n("castor", 5.0) * (1 + 0.01 * k),
-            0.15, wheel="castor"),
+            0.15, wheel="castor"), True),
     }
     out = {}
-    for name, scene_for in cases.items():
+    for name, (scene_for, cached) in cases.items():
         times, first = [], None
-        for k in range(reps):
+        for k in range(reps if cached else 1):
             t = time.perf_counter()
             solution = solve(scene_for(k))
             times.append(1e3 * (time.perf_counter() - t))
@@ -356,12 +363,15 @@ def report(results: dict) -> str:
               "| scene | unknowns | cold solve (ms) | warm solve, cached factorisation (ms) | "
               "max deflection (mm) |", "|---|---|---|---|---|"]
     for name, row in fem.items():
-        lines.append(f"| {name} | {row['n_unknowns']} | {fmt(row['cold_ms'])} | "
-                     f"{fmt(row['warm_ms'])} | "
+        warm = "— (none: a load path per solve)" if row["warm_ms"] != row["warm_ms"] else fmt(
+            row["warm_ms"])
+        lines.append(f"| {name} | {row['n_unknowns']} | {fmt(row['cold_ms'])} | {warm} | "
                      f"{row['max_deflection_mm']:.2f} |")
     fastest_ms = best["batch1"]["min_ms"]
     ratios = ", ".join(
-        f"{name}: cold {row['cold_ms'] / fastest_ms:.1f}×, warm {row['warm_ms'] / fastest_ms:.1f}×"
+        f"{name}: cold {row['cold_ms'] / fastest_ms:.1f}×"
+        + ("" if row["warm_ms"] != row["warm_ms"] else
+           f", warm {row['warm_ms'] / fastest_ms:.1f}×")
         for name, row in fem.items())
     lines += ["", f"FEM time / fastest prediction ({best['variant']}, "
               f"{fmt(fastest_ms)} ms), measured in this run: {ratios}. Our FEM is itself fast "
