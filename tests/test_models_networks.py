@@ -326,3 +326,8 @@ def test_the_tsdf_bound_is_tanh():
     x = torch.linspace(-30, 30, 20001)
     torch.testing.assert_close(bounded(x, 3.3), 3.3 * torch.tanh(x), rtol=0, atol=1e-6)
     assert float(bounded(torch.tensor(0.0), 3.3)) == 0.0
+    # a bf16 input (autocast) is bounded in float32: no bf16 cancellation at the surface
+    small = torch.tensor([1e-3, -2e-3, 5e-3], dtype=torch.bfloat16)
+    got = bounded(small, 3.3)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, 3.3 * torch.tanh(small.float()), rtol=1e-4, atol=1e-6)

@@ -300,7 +300,11 @@ class Generator(nn.Module):
 def bounded(x: torch.Tensor, bound: float) -> torch.Tensor:
     """bound · tanh(x), written as bound · (2σ(2x) − 1): the same function (to float rounding,
     ~1e-7 of the bound), and PyTorch's CPU sigmoid is ~3x faster than its tanh (64³ on an
-    AVX2 EPYC: 0.30 against 0.55 ms, a twentieth of a slim prediction)."""
+    AVX2 EPYC: 0.30 against 0.55 ms, a twentieth of a slim prediction). In float32 even
+    under bf16 autocast: near the surface (x ≈ 0) the difference cancels, and bf16's spacing
+    at the bound (~0.016 voxel) would land in the result (occupancy flips 0.1 → 0.8 %)."""
+    if x.dtype in (torch.float16, torch.bfloat16):
+        x = x.float()
     return torch.sigmoid(2.0 * x) * (2.0 * bound) - bound
 
 
