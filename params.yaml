@@ -54,11 +54,15 @@ experiments:
     loss: autoencoder
     max_epochs: 20
     overrides: ""
+  # The 2.5-minute cap gave this IcGAN 6 epochs (its critic doubles an epoch's cost), the
+  # plateau before the drop its autoencoder makes from epoch 7: its best was epoch 0 and its
+  # 90 % interval covered 84.8 % of the test split. 12 epochs, its autoencoder's count, in
+  # at most 6 minutes.
   generalisation:
     experiment: generalisation
     loss: icgan
-    max_epochs: 30
-    overrides: ""
+    max_epochs: 12
+    overrides: "trainer.max_time=00:00:06:00"
   generalisation_ae:
     experiment: generalisation
     loss: autoencoder
