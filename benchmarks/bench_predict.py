@@ -231,7 +231,7 @@ def bench_predictor(checkpoint: Path, reps: int) -> dict:
     from defonet.physics.scenes import BridgeScene
     from defonet.predictor import Predictor
 
-    out = {"checkpoint": str(checkpoint)}
+    out = {"checkpoint": str(checkpoint), "reps": reps}
     scene = BridgeScene(0.6, 0.3, 0.006, "plywood", robot_weight_n(5.0), 0.3)
     camera = PinholeCamera.kinect(position_m=(0.3, -0.9, 0.45), target_m=(0.3, 0.0, 0.0))
     depth = render_depth(scene.undeformed_mesh(), camera)
@@ -244,13 +244,14 @@ def bench_predictor(checkpoint: Path, reps: int) -> dict:
                       load_position_m=(codes["load_position_m"].low
                                        + codes["load_position_m"].high) / 2,
                       roi=((-0.01, -0.2, -0.05), (0.61, 0.2, 0.01)))
+        runs[precision] = (predictor, kwargs)
+    # Each precision in its own block, as a robot calls one in a loop: interleaved with the
+    # emulated bf16 calls (25x slower on AVX2), every fp32 call started cache-cold (its network
+    # stage 14.9 ms against 9.9 ms for the same network timed alone in one run).
+    for precision, (predictor, kwargs) in runs.items():
         for _ in range(3):  # warm-up
             predictor.predict(depth, camera, **kwargs)
-        runs[precision] = (predictor, kwargs, [])
-    for _ in range(reps):  # interleaved, like the generator variants
-        for predictor, kwargs, stages in runs.values():
-            stages.append(predictor.predict(depth, camera, **kwargs).timings_ms)
-    for precision, (_, _, stages) in runs.items():
+        stages = [predictor.predict(depth, camera, **kwargs).timings_ms for _ in range(reps)]
         out[precision] = {k: min(s[k] for s in stages) for k in stages[0]}
     return out
 
@@ -391,7 +392,8 @@ def report(results: dict) -> str:
     if results.get("predictor"):
         pred = results["predictor"]
         lines += ["## End-to-end `Predictor.predict` (640×480 depth image → verdict)", "",
-                  f"Checkpoint: {pred['checkpoint']}. Best of N per stage (ms):", "",
+                  f"Checkpoint: {pred['checkpoint']}. Best of {pred['reps']} calls per stage, each "
+                  "precision timed in its own block (ms):", "",
                   "| precision | conditions | depth → grid | network | readout | total |",
                   "|---|---|---|---|---|---|"]
         for precision in ("fp32", "bf16"):
@@ -604,7 +606,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as folder:
         checkpoint = args.checkpoint or compact_checkpoint(Path(folder))
         label = str(args.checkpoint) if args.checkpoint else "compact, random weights"
-        results["predictor"] = bench_predictor(checkpoint, max(5, args.reps // 3))
+        results["predictor"] = bench_predictor(checkpoint, args.reps)
         results["predictor"]["checkpoint"] = label
     notes += [
         "- Weights are random (seeded) unless a checkpoint is given: latency does not depend on "
