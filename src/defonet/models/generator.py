@@ -245,7 +245,8 @@ class Generator(nn.Module):
         key = (level, weight._version, weight.data_ptr(), dtype, features.device,
                self.subpixel_head)
         if out_channels is not None:
-            weight, bias = weight[:, list(out_channels)], bias[list(out_channels)]
+            weight = weight[:, list(out_channels)]
+            bias = None if bias is None else bias[list(out_channels)]
         cache = self.__dict__.setdefault("_coordinate_terms", {})
         entry = cache.get(key)
         if entry is None:
@@ -276,8 +277,8 @@ class Generator(nn.Module):
 
         Returns `logits` (B, R, R, R) of occupancy and, with the TSDF head, `tsdf` in voxel
         units (tanh-bounded to about ±truncation, like the dataset's clipped targets).
-        `heads`: only these outputs (a prediction reads one; the other's channel of the
-        full-resolution level is then not computed at inference).
+        `heads`: only these outputs (a prediction reads one; at inference with the decoder
+        coordinates, the cached path, the other's channel of the last level is not computed).
         """
         wanted = self.heads if heads is None else tuple(heads)
         unknown = [h for h in wanted if h not in self.heads]

@@ -65,13 +65,13 @@ def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor
     # (the last few are never read); the tail stays allocated so the view below is cubic.
     n = p**3 - shifts[-1]
     phases = first.new_empty(batch, rows, p**3)
-    for sums, grid in zip(phases, padded, strict=True):
+    for sums, inputs in zip(phases, padded, strict=True):
         # 2-D products accumulated in place: a (rows × n) strided view is a BLAS operand as
         # it is, where batched matmul + add, or mm(out=) into the view, copied (4.6 and 3.7
         # against 2.0 ms for the 64³ level). beta=0: the first product ignores the garbage.
         head = sums[:, :n]
         for tap, shift in zip(taps, shifts, strict=True):
-            head.addmm_(tap, grid[:, shift:shift + n], beta=0 if shift == 0 else 1)
+            head.addmm_(tap, inputs[:, shift:shift + n], beta=0 if shift == 0 else 1)
     # out[b, c, 2m + px, 2n + py, 2l + pz] = phase (px, py, pz) at padded (m + px, n + py, l + pz)
     grid = phases.view(batch, 2, 2, 2, c_out, p, p, p)
     out = first.new_empty(batch, c_out, 2 * r, 2 * r, 2 * r)
