@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import math
 import os
 import statistics
 import sys
@@ -364,15 +365,14 @@ def report(results: dict) -> str:
               "| scene | unknowns | cold solve (ms) | warm solve, cached factorisation (ms) | "
               "max deflection (mm) |", "|---|---|---|---|---|"]
     for name, row in fem.items():
-        warm = "— (none: a load path per solve)" if row["warm_ms"] != row["warm_ms"] else fmt(
-            row["warm_ms"])
+        reused = not math.isnan(row["warm_ms"])  # no warm figure where nothing is reused
+        warm = fmt(row["warm_ms"]) if reused else "— (none: a load path per solve)"
         lines.append(f"| {name} | {row['n_unknowns']} | {fmt(row['cold_ms'])} | {warm} | "
                      f"{row['max_deflection_mm']:.2f} |")
     fastest_ms = best["batch1"]["min_ms"]
     ratios = ", ".join(
         f"{name}: cold {row['cold_ms'] / fastest_ms:.1f}×"
-        + ("" if row["warm_ms"] != row["warm_ms"] else
-           f", warm {row['warm_ms'] / fastest_ms:.1f}×")
+        + ("" if math.isnan(row["warm_ms"]) else f", warm {row['warm_ms'] / fastest_ms:.1f}×")
         for name, row in fem.items())
     lines += ["", f"FEM time / fastest prediction ({best['variant']}, "
               f"{fmt(fastest_ms)} ms), measured in this run: {ratios}. Our FEM is itself fast "
