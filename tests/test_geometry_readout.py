@@ -179,3 +179,44 @@ def test_a_float32_tsdf_reads_exactly_like_its_float64_copy(rng):
     heights64 = surface_heights_voxels(tsdf.astype(np.float64), "tsdf")
     assert np.isnan(heights32[:3, :3]).all() and np.isfinite(heights32[6:, 6:]).all()
     np.testing.assert_array_equal(heights32, heights64)
+
+
+@pytest.mark.parametrize("depth", [1, 7, 8, 63, 64, 65, 130])
+def test_the_topmost_true_of_every_column_matches_a_plain_scan(rng, depth):
+    """The bit-packed topmost index against a loop over z, for one and several 64-bit words."""
+    from defonet.geometry.readout import _topmost
+
+    mask = rng.random((6, 5, depth)) < rng.random((6, 5, 1))  # empty to full columns
+    mask[0, 0] = False
+    mask[0, 1] = True
+    index, has = _topmost(mask)
+    for column in np.ndindex(mask.shape[:2]):
+        hits = np.flatnonzero(mask[column])
+        assert has[column] == bool(len(hits))
+        assert index[column] == (hits[-1] if len(hits) else 0)
+
+
+def test_the_peak_of_the_median_map_is_found_without_filtering_every_column(rng):
+    """`max_of_median_smoothed` (medians only where they can reach the maximum) gives the
+    value and the first column `median_smoothed` + `np.nanargmax` give, ties included."""
+    from defonet.geometry.readout import max_of_median_smoothed, median_smoothed
+
+    checked = 0
+    for trial in range(300):
+        shape = tuple(rng.integers(1, 16, size=2))
+        sag = rng.normal(size=shape)
+        if trial % 3 == 0:
+            sag = np.round(sag, 1)  # many equal medians
+        if trial % 5 == 0:
+            sag = np.full(shape, 0.5)  # every median equal: the first column must win
+        sag[rng.random(shape) < rng.random()] = np.nan
+        for radius in (0, 1, 2):
+            full = median_smoothed(sag, radius)
+            peak = max_of_median_smoothed(sag, radius)
+            if np.isnan(full).all():
+                assert peak is None
+                continue
+            ix, iy = np.unravel_index(np.nanargmax(full), shape)
+            assert peak == (full[ix, iy], ix, iy)
+            checked += 1
+    assert checked > 300

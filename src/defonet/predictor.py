@@ -202,15 +202,19 @@ def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
     The same rule as `geometry.readout.max_deflection` (and so as training and evaluation):
     interior columns only, then a 3×3 median of the sag map, so one ragged predicted column
     or a column holding a side face is not read as the body's sag."""
-    from defonet.geometry.readout import DEFAULT_SMOOTHING_VOXELS, interior_columns, median_smoothed
+    from defonet.geometry.readout import (
+        DEFAULT_SMOOTHING_VOXELS,
+        interior_columns,
+        max_of_median_smoothed,
+    )
 
     sag = observed_top_m - predicted_top_m
     sag = np.where(interior_columns(np.isfinite(sag)), sag, np.nan)
-    sag = median_smoothed(sag, DEFAULT_SMOOTHING_VOXELS)
-    if not np.any(np.isfinite(sag)):
+    peak = max_of_median_smoothed(sag, DEFAULT_SMOOTHING_VOXELS)
+    if peak is None:
         return math.nan, math.nan, math.nan
-    i, j = np.unravel_index(np.nanargmax(sag), sag.shape)
-    return float(sag[i, j]), float(grid.centres_m(0)[i]), float(grid.centres_m(1)[j])
+    sag_m, i, j = peak
+    return sag_m, float(grid.centres_m(0)[i]), float(grid.centres_m(1)[j])
 
 
 PRECISIONS = ("auto", "fp32", "bf16")

@@ -59,12 +59,32 @@ def _check_kind(kind: str) -> None:
 def _topmost(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the topmost True along the last axis (0 where none), and whether there is one.
 
-    (k + 1)·mask[..., k] peaks at the topmost True: one reduction, not a reversed argmax plus
-    an `any`."""
+    Each column's z bits packed into 64-bit words (`np.packbits`, little bit order: bit k of
+    word w is z = 64 w + k); the topmost True is then the highest set bit of the highest
+    non-zero word, read exactly by `np.frexp` from each 32-bit half (a 32-bit integer is exact
+    in float64). At 64³: 0.05 + 0.02 ms, against 0.05 + 0.15 ms for a max of mask · rank over
+    z (a reduction along a 64-element axis is numpy's slow case)."""
     r = mask.shape[-1]
-    ranks = np.arange(1, r + 1, dtype=np.uint8 if r < 256 else np.uint32)
-    top = np.max(mask * ranks, axis=-1).astype(np.intp) - 1
-    return np.maximum(top, 0), top >= 0
+    packed = np.packbits(mask, axis=-1, bitorder="little")
+    n_words = -(-r // 64)
+    if packed.shape[-1] != 8 * n_words:
+        packed = np.concatenate(
+            [packed, np.zeros(packed.shape[:-1] + (8 * n_words - packed.shape[-1],), np.uint8)],
+            axis=-1)
+    words = np.ascontiguousarray(packed).view("<u8")  # (..., n_words)
+    if n_words == 1:
+        word, base = words[..., 0], 0
+    else:  # the highest non-zero word of each column (0 where none)
+        nonzero = words != 0
+        index = n_words - 1 - np.argmax(nonzero[..., ::-1], axis=-1)
+        word = np.take_along_axis(words, index[..., None], axis=-1)[..., 0]
+        base = 64 * index
+    high = (word >> np.uint64(32)).astype(np.float64)
+    low = (word & np.uint64(0xFFFFFFFF)).astype(np.float64)
+    # frexp(v) = (m, e) with v = m · 2^e, 0.5 ≤ m < 1: the highest set bit of v is e − 1
+    bit = np.where(high > 0, 31 + np.frexp(high)[1], np.frexp(low)[1] - 1)
+    has = word != 0
+    return np.where(has, base + bit, 0).astype(np.intp), has
 
 
 def _take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -166,30 +186,98 @@ def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
     """NaN-aware (2r+1)² median of a (..., X, Y) sag map; undefined columns stay NaN.
 
     Equal to `np.nanmedian` over each window (the mean of the two middle values for an even
-    count). The windows are sorted with NaN last: for the 3×3 window by `SORT9` on the nine
-    shifted maps (0.14 ms for a 64² map, against 0.35 ms for sorting its 4096 rows of 9), else
-    by one `np.sort` of all windows (`np.nanmedian` falls back to a per-window loop when
+    count). Only the box around the defined columns is filtered (everything outside it is NaN
+    and stays so; a plank's sag map fills under half of the grid). The windows are sorted with
+    NaN last: for the 3×3 window by `SORT9` on the nine shifted maps, the median then picked
+    by `np.choose` (0.14 ms for a 64² map, against 0.35 ms for sorting its 4096 rows of 9),
+    else by one `np.sort` of all windows (`np.nanmedian` falls back to a per-window loop when
     windows hold NaN, ~10 ms for a 64² map).
     """
     if radius <= 0:
         return sag
+    defined = ~np.isnan(sag)
+    along_x = defined.any(axis=-1).reshape(-1, sag.shape[-2]).any(axis=0)
+    along_y = defined.any(axis=-2).reshape(-1, sag.shape[-1]).any(axis=0)
+    smoothed = np.full(sag.shape, np.nan)
+    if not along_x.any():
+        return smoothed
+    (x0, x1), (y0, y1) = ((int(np.argmax(a)), len(a) - int(np.argmax(a[::-1])))
+                          for a in (along_x, along_y))
+    box = (..., slice(x0, x1), slice(y0, y1))
+    smoothed[box] = np.where(defined[box], _median_of_windows(sag[box], defined[box], radius),
+                             np.nan)
+    return smoothed
+
+
+def _median_of_windows(sag: np.ndarray, defined: np.ndarray, radius: int) -> np.ndarray:
+    """The NaN-aware median of every (2r+1)² window of a NaN-padded (..., X, Y) map (NaN where
+    a window holds no defined value)."""
     width = 2 * radius + 1
     pad = [(0, 0)] * (sag.ndim - 2) + [(radius, radius), (radius, radius)]
     padded = np.pad(sag, pad, constant_values=np.nan)
     if width == 3:
         ordered = _sorted_3x3_windows(padded)
-        count = sum(np.isfinite(plane) for plane in ordered)
-        ordered = np.stack(ordered, axis=-1)
+        mask = np.pad(defined, pad).astype(np.int8)  # defined values per window: a box sum
+        rows = mask[..., :-2, :] + mask[..., 1:-1, :] + mask[..., 2:, :]
+        count = rows[..., :-2] + rows[..., 1:-1] + rows[..., 2:]
+        low = np.choose(np.maximum(count - 1, 0) // 2, ordered)
+        high = np.choose(count // 2, ordered)
     else:
         from numpy.lib.stride_tricks import sliding_window_view
 
         windows = sliding_window_view(padded, (width, width), axis=(-2, -1))
         ordered = np.sort(windows.reshape(*windows.shape[:-2], width * width), axis=-1)
         count = np.sum(~np.isnan(ordered), axis=-1)
-    low = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
-    high = np.take_along_axis(ordered, (count // 2)[..., None], axis=-1)[..., 0]
-    smoothed = np.where(count > 0, (low + high) / 2, np.nan)
-    return np.where(np.isnan(sag), np.nan, smoothed)
+        low = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2,
+                                 axis=-1)[..., 0]
+        high = np.take_along_axis(ordered, (count // 2)[..., None], axis=-1)[..., 0]
+    return np.where(count > 0, (low + high) / 2, np.nan)
+
+
+def max_of_median_smoothed(sag: np.ndarray, radius: int) -> tuple[float, int, int] | None:
+    """(value, ix, iy) of the largest `median_smoothed(sag, radius)` on an (X, Y) map, at the
+    first column holding it in C order (`np.nanargmax`'s); None where every column is NaN.
+
+    The same numbers as filtering the whole map, with medians taken only where one can reach
+    the maximum: the median at the raw maximum's column is a lower bound T, and a window's
+    median is ≥ T only if at least half of its defined values are (its upper middle value
+    is). A plank's sag map leaves a few dozen such columns of ~1800 (0.1 against 0.4 ms)."""
+    defined = ~np.isnan(sag)
+    if not defined.any():
+        return None
+    padded = np.pad(sag, radius, constant_values=np.nan)
+    count = _window_sums(defined, radius)
+    top = np.nanargmax(sag)
+    bound = _medians_at(padded, count, np.array([top]), radius)[0]
+    candidates = np.flatnonzero(defined & (2 * _window_sums(sag >= bound, radius) >= count))
+    medians = _medians_at(padded, count, candidates, radius)
+    best = int(np.argmax(medians))  # the first of equal maxima, as candidates are in C order
+    ix, iy = np.unravel_index(candidates[best], sag.shape)
+    return float(medians[best]), int(ix), int(iy)
+
+
+def _medians_at(padded: np.ndarray, count: np.ndarray, columns: np.ndarray,
+                radius: int) -> np.ndarray:
+    """NaN-aware window medians at the flat `columns` of a map padded by `radius` with NaN,
+    `count` its defined values per window (the mean of the two middle ones for an even count,
+    as `median_smoothed`)."""
+    width = 2 * radius + 1
+    cx, cy = np.unravel_index(columns, count.shape)
+    offsets = np.arange(width)
+    windows = padded[(cx[:, None] + offsets)[:, :, None], (cy[:, None] + offsets)[:, None, :]]
+    ordered = np.sort(windows.reshape(len(columns), -1), axis=-1)  # NaN last
+    n = count.reshape(-1)[columns][:, None]
+    low = np.take_along_axis(ordered, np.maximum(n - 1, 0) // 2, axis=-1)[:, 0]
+    high = np.take_along_axis(ordered, n // 2, axis=-1)[:, 0]
+    return (low + high) / 2
+
+
+def _window_sums(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Per column, how many True a (2r+1)² window centred on it holds (outside counts none)."""
+    padded = np.pad(mask, radius).astype(np.int16)
+    size = mask.shape
+    rows = sum(padded[k:k + size[0], :] for k in range(2 * radius + 1))
+    return sum(rows[:, k:k + size[1]] for k in range(2 * radius + 1))
 
 
 def _sorted_3x3_windows(padded: np.ndarray) -> list[np.ndarray]:
