@@ -161,3 +161,29 @@ def test_linear_law_is_selectable_and_unknown_models_are_refused():
     assert isinstance(material_law(FOAM, "linear"), LinearElastic)
     with pytest.raises(ConfigError, match="physics.model"):
         castor_scene(physics_model="plastic")
+
+
+@pytest.mark.parametrize("with_guess", [False, True])
+def test_the_jacobi_cg_gives_scipys_iterates_to_the_last_bit(with_guess):
+    """The solver's CG replaces scipy's `cg` with a Jacobi preconditioner without changing a
+    bit of the solution (so the foam dataset stays byte-identical), and finds it."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from defonet.physics.contact import jacobi_cg
+
+    rng = np.random.default_rng(3)
+    n = 400
+    lower = sp.random(n, n, density=0.01, random_state=rng)
+    matrix = (lower @ lower.T + sp.diags(rng.uniform(0.5, 2.0, n))).tocsr()
+    rhs = rng.normal(size=n)
+    rhs[::7] = 0.0  # exact zeros, where a product could leave −0.0
+    guess = rng.normal(size=n) if with_guess else None
+    ours, converged = jacobi_cg(matrix, rhs, guess, rtol=1e-6, atol=1e-12, maxiter=20 * n)
+    theirs, info = spla.cg(matrix, rhs, x0=guess, M=sp.diags(1.0 / matrix.diagonal()),
+                           rtol=1e-6, atol=1e-12, maxiter=20 * n)
+    assert converged and info == 0
+    assert ours.tobytes() == theirs.tobytes()
+    assert np.linalg.norm(matrix @ ours - rhs) <= 1e-6 * np.linalg.norm(rhs)
+    _, stopped = jacobi_cg(matrix, rhs, guess, rtol=1e-12, atol=0.0, maxiter=3)
+    assert not stopped

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from defonet.errors import DataError
 from defonet.physics.mesh import BrickMesh, brick_mesh, graded_axis
@@ -36,6 +35,37 @@ _QUAD_XI = np.array([[a, b, c] for a in _GAUSS_1D for b in _GAUSS_1D for c in _G
 
 class ConvergenceError(RuntimeError):
     """Newton did not converge for one load step (the caller cuts the step)."""
+
+
+def jacobi_cg(matrix: sp.csr_matrix, rhs: np.ndarray, guess: np.ndarray | None, rtol: float,
+              atol: float, maxiter: int) -> tuple[np.ndarray, bool]:
+    """Jacobi-preconditioned conjugate gradients: (solution, converged).
+
+    `scipy.sparse.linalg.cg(matrix, rhs, x0=guess, M=diags(1 / diagonal))` operation for
+    operation, so the same iterates to the last bit (tests/test_physics_contact.py), without
+    its LinearOperator layers around every product (a sixth of a foam sample's CG time)."""
+    inverse_diagonal = 1.0 / matrix.diagonal()
+    tolerance = max(float(atol), float(rtol) * float(np.linalg.norm(rhs)))
+    x = np.zeros(len(rhs)) if guess is None else np.array(guess, dtype=float)
+    r = rhs - matrix @ x if x.any() else rhs.copy()
+    rho_prev, p = None, None
+    for iteration in range(maxiter):
+        if np.linalg.norm(r) < tolerance:
+            return x, True
+        z = inverse_diagonal * r
+        z += 0.0  # as a sparse diagonal product, which sums into zeros: no −0.0
+        rho = np.dot(r, z)
+        if iteration > 0:
+            p *= rho / rho_prev
+            p += z
+        else:
+            p = z.copy()
+        q = matrix @ p
+        alpha = rho / np.dot(p, q)
+        x += alpha * p
+        r -= alpha * q
+        rho_prev = rho
+    return x, False
 
 
 @dataclass(frozen=True)
@@ -109,6 +139,9 @@ class ContactModel:
     candidate_area_m2: np.ndarray = field(repr=False)  # tributary area (half model)
     candidate_xy_m: np.ndarray = field(repr=False)
     max_newton: int = 30
+    #: (c0, Σ_q w c0 g_a·g_b) of the last assembly: c0 is the shear modulus at every Gauss
+    #: point for both laws, so this third of the tangent is the same every Newton iteration
+    _laplacian: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @property
     def n_dofs(self) -> int:
@@ -120,10 +153,12 @@ class ContactModel:
         # F_ij = δ_ij + Σ_a u_ai ∂N_a/∂X_j at every Gauss point
         return np.eye(3) + np.matmul(nodal.transpose(0, 2, 1)[:, None], self.gradients)
 
-    def internal_force(self, u: np.ndarray, with_tangent: bool = True):
-        """(residual = internal nodal forces, tangent stiffness CSR or None, F per Gauss point)."""
-        f = self.deformation_gradients(u)
-        stress, m, c0, c1, c2 = self.law.stress_and_terms(f)
+    def internal_force(self, u: np.ndarray, with_tangent: bool = True,
+                       gradients: tuple[np.ndarray, np.ndarray] | None = None):
+        """(residual = internal nodal forces, tangent stiffness CSR or None, F per Gauss point).
+        `gradients`: (F, det F) of `u` where the caller computed them already."""
+        f, jac = gradients if gradients is not None else (self.deformation_gradients(u), None)
+        stress, m, c0, c1, c2 = self.law.stress_and_terms(f, jac)
         g = self.gradients  # (e, q, a, j)
         w = self.weights[..., None, None]
         # r_ai = Σ_q w P_ij g_aj
@@ -138,25 +173,36 @@ class ContactModel:
         wq = self.weights
         k1 = np.matmul(np.swapaxes(mg * (wq * c1)[..., None], 1, 2), mg)  # (e, ai, bk)
         k2 = np.matmul(np.swapaxes(mg * (wq * c2)[..., None], 1, 2), mg)  # (e, ak, bi)
-        gg_in = (g * (wq * c0)[..., None, None]).transpose(0, 2, 1, 3).reshape(nel, 8, -1)
-        gg = np.matmul(gg_in, g.transpose(0, 1, 3, 2).reshape(nel, nq * 3, 8))  # (e, a, b)
+        gg = self._laplacian_term(c0)  # (e, a, b)
         k_local = k1.reshape(nel, 8, 3, 8, 3) + k2.reshape(nel, 8, 3, 8, 3).transpose(0, 1, 4, 3, 2)
-        k_local += gg[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]
+        for i in range(3):  # the δ_ik term on its diagonal only (a product by δ adds zeros)
+            k_local[:, :, i, :, i] += gg
         data = np.bincount(self.csr_slot, k_local.reshape(-1), minlength=len(self.csr_indices))
         stiffness = sp.csr_matrix((data, self.csr_indices, self.csr_indptr),
                                   shape=(self.n_dofs, self.n_dofs))
         return residual, stiffness, f
+
+    def _laplacian_term(self, c0: np.ndarray) -> np.ndarray:
+        """(e, a, b) Σ_q w c0 g_a·g_b, kept while c0 is unchanged (computed the same way, so
+        the same numbers)."""
+        if self._laplacian is not None and np.array_equal(self._laplacian[0], c0):
+            return self._laplacian[1]
+        g, wq = self.gradients, self.weights
+        nel, nq = wq.shape
+        gg_in = (g * (wq * c0)[..., None, None]).transpose(0, 2, 1, 3).reshape(nel, 8, -1)
+        gg = np.matmul(gg_in, g.transpose(0, 1, 3, 2).reshape(nel, nq * 3, 8))
+        self._laplacian = (np.array(c0), gg)
+        return gg
 
     # -- one load step ----------------------------------------------------------------------
     def _solve(self, matrix: sp.csr_matrix, rhs: np.ndarray, rtol: float, atol: float,
                guess=None) -> np.ndarray:
         if not np.any(rhs):
             return np.zeros_like(rhs)
-        jacobi = sp.diags(1.0 / matrix.diagonal())
-        solution, info = spla.cg(matrix, rhs, x0=guess, M=jacobi, rtol=rtol, atol=atol,
-                                 maxiter=20 * len(rhs))
-        if info != 0:
-            raise ConvergenceError(f"CG did not converge (info={info})")
+        solution, converged = jacobi_cg(matrix, rhs, guess, rtol=rtol, atol=atol,
+                                        maxiter=20 * len(rhs))
+        if not converged:
+            raise ConvergenceError(f"CG did not converge in {20 * len(rhs)} iterations")
         return solution
 
     def step(self, state: _State, force_n: float | None) -> tuple[_State, int, np.ndarray]:
@@ -168,8 +214,9 @@ class ContactModel:
         free_mask = np.ones(self.n_dofs, dtype=bool)
         free_mask[self.fixed] = False
         b = None
+        gradients = None  # (F, det F) of the accepted trial: the next assembly's
         for iteration in range(1, self.max_newton + 1):
-            residual, stiffness, f = self.internal_force(u)
+            residual, stiffness, f = self.internal_force(u, gradients=gradients)
             contact = self.candidate_z_dofs[active]
             changed = False
             if iteration > 1:
@@ -229,8 +276,10 @@ class ContactModel:
                 trial = u.copy()
                 trial[free_idx] += du_free
                 trial[contact] += du_contact
-                jac = np.linalg.det(self.deformation_gradients(trial))
+                f_trial = self.deformation_gradients(trial)
+                jac = np.linalg.det(f_trial)
                 if np.all(jac > 0.02):
+                    gradients = (f_trial, jac)
                     break
                 du_free, du_contact, d_delta = du_free / 2, du_contact / 2, d_delta / 2
             else:

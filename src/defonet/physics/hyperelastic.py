@@ -48,8 +48,8 @@ class LinearElastic:
     shear_modulus_pa: float
     name: str = "linear"
 
-    def stress_and_terms(self, f: np.ndarray):
-        lam, mu = self.lame_lambda_pa, self.shear_modulus_pa
+    def stress_and_terms(self, f: np.ndarray, jac: np.ndarray | None = None):
+        lam, mu = self.lame_lambda_pa, self.shear_modulus_pa  # small strain: J is not used
         h = f - _EYE
         strain = 0.5 * (h + np.swapaxes(h, -1, -2))
         trace = np.trace(strain, axis1=-2, axis2=-1)[..., None, None]
@@ -69,9 +69,10 @@ class Hyperfoam:
     beta: float
     name: str = "hyperelastic"
 
-    def stress_and_terms(self, f: np.ndarray):
+    def stress_and_terms(self, f: np.ndarray, jac: np.ndarray | None = None):
+        """`jac`: det F when the caller has it (the solver's inversion check computed it)."""
         mu, beta = self.shear_modulus_pa, self.beta
-        jac = np.linalg.det(f)
+        jac = np.linalg.det(f) if jac is None else jac
         if np.any(jac <= 0):
             raise FloatingPointError("an element turned inside out (J <= 0)")
         f_inv_t = np.swapaxes(np.linalg.inv(f), -1, -2)
