@@ -218,8 +218,8 @@ class Generator(nn.Module):
                 h = layer(torch.cat(parts, dim=1))
                 if i == last and head_channels is not None:
                     h = h[:, list(head_channels)]
-            if i < last:
-                h = torch.relu(h)
+            if i < last:  # in place at inference: the level's output is a fresh tensor
+                h = torch.relu_(h) if cached else torch.relu(h)
         return h
 
     def _decode_level_cached(self, i: int, layer: nn.ConvTranspose3d,
