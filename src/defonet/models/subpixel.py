@@ -72,20 +72,21 @@ def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor
         head = sums[:, :n]
         for tap, shift in zip(taps, shifts, strict=True):
             head.addmm_(tap, inputs[:, shift:shift + n], beta=0 if shift == 0 else 1)
-    # out[b, c, 2m + px, 2n + py, 2l + pz] = phase (px, py, pz) at padded (m + px, n + py, l + pz)
-    grid = phases.view(batch, 2, 2, 2, c_out, p, p, p)
+    # out[b, c, 2m + px, 2n + py, 2l + pz] = phase (px, py, pz) at padded (m + px, n + py, l + pz):
+    # that address is linear in (px, py, pz, c, m, n, l), so all eight phases are one strided
+    # view and the interleave one elementwise op (eight separate ones: +0.3-0.6 ms at 64³).
+    plane = p * p
+    phase_stride = c_out * p**3  # between consecutive phases of the rows, pz fastest
+    source = phases.as_strided(
+        (batch, c_out, r, 2, r, 2, r, 2),
+        (phases.stride(0), p**3, plane, 4 * phase_stride + plane, p, 2 * phase_stride + p, 1,
+         phase_stride + 1))
     out = first.new_empty(batch, c_out, 2 * r, 2 * r, 2 * r)
     interleaved = out.view(batch, c_out, r, 2, r, 2, r, 2)
-    if offset is not None:  # viewed like `interleaved`, a bias broadcast over the phases
+    if offset is None:
+        interleaved.copy_(source)
+    else:  # viewed like `interleaved`, a bias broadcast over every position
         offset = (offset.reshape(-1, c_out, r, 2, r, 2, r, 2) if offset.dim() == 5 else
-                  offset.view(1, c_out, 1, 1, 1, 1, 1, 1).expand(1, c_out, 1, 2, 1, 2, 1, 2))
-    for px in (0, 1):
-        for py in (0, 1):
-            for pz in (0, 1):
-                phase = grid[:, px, py, pz, :, px:px + r, py:py + r, pz:pz + r]
-                target = interleaved[:, :, :, px, :, py, :, pz]
-                if offset is None:
-                    target.copy_(phase)
-                else:
-                    torch.add(phase, offset[:, :, :, px, :, py, :, pz], out=target)
+                  offset.view(1, c_out, 1, 1, 1, 1, 1, 1))
+        torch.add(source, offset, out=interleaved)
     return out
