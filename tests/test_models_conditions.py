@@ -121,3 +121,22 @@ def test_named_conditions_accept_category_names():
 def test_unknown_kind_is_a_config_error():
     with pytest.raises(UserError, match="condition.kind"):
         build_encoder("gray", FIELDS, train_matrix())
+
+
+def test_a_repeated_row_is_encoded_once_and_every_caller_gets_its_own_copy():
+    """The encoder remembers its last row (a prediction encodes it twice): the same values
+    come back, a caller writing into its array changes nothing for the next, and another row,
+    a refit code or a bad value is encoded (or refused) afresh."""
+    enc = build_encoder("hat", FIELDS, train_matrix(), bins=4)
+    row = np.array([[1, 90.0, 0.2]])
+    first = enc.encode(row)
+    first[:] = -1.0
+    second = enc.encode(row)
+    assert np.all(second >= 0) and second.sum() == pytest.approx(3.0)  # three fields' weights
+    other = enc.encode(np.array([[0, 70.0, 0.15]]))
+    assert not np.array_equal(other, second)
+    np.testing.assert_array_equal(enc.encode(row), second)
+    enc.codes[1] = build_encoder("hat", FIELDS, train_matrix() * [1, 1.2, 1], bins=4).codes[1]
+    assert not np.array_equal(enc.encode(row), second)  # force 90 N now sits elsewhere
+    with pytest.raises(UserError):
+        enc.encode(np.array([[1, 900.0, 0.2]]))

@@ -81,6 +81,11 @@ class FieldCode:
 class ConditionEncoder:
     kind: str
     codes: list[FieldCode] = field(default_factory=list)
+    #: the last (raw, encoded) pair: a prediction encodes its row twice, to check the range
+    #: before the depth work and again for the network (~0.25 ms each, two dozen tiny numpy
+    #: calls), and this keeps that to once
+    _last: tuple[tuple, np.ndarray] | None = field(default=None, init=False, repr=False,
+                                                   compare=False)
 
     @property
     def dim(self) -> int:
@@ -101,12 +106,17 @@ class ConditionEncoder:
                 f"condition has shape {raw.shape}, expected (N, {len(self.codes)}) for fields "
                 f"{[c.field.name for c in self.codes]}"
             )
+        key = (self.kind, tuple(self.codes), raw.shape, raw.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1].copy()
         if not np.all(np.isfinite(raw)):
             raise UserError("condition values must be finite numbers")
         blocks = [self._encode_field(code, raw[:, j]) for j, code in enumerate(self.codes)]
         if not blocks:
             return np.zeros((raw.shape[0], 0), dtype=np.float32)
-        return np.concatenate(blocks, axis=1).astype(np.float32)
+        encoded = np.concatenate(blocks, axis=1).astype(np.float32)
+        self._last = (key, encoded)
+        return encoded.copy()
 
     def _encode_field(self, code: FieldCode, values: np.ndarray) -> np.ndarray:
         if code.field.kind == "categorical":
