@@ -249,12 +249,41 @@ def bench_predictor(checkpoint: Path, reps: int) -> dict:
     # Each precision in its own block, as a robot calls one in a loop: interleaved with the
     # emulated bf16 calls (25x slower on AVX2), every fp32 call started cache-cold (its network
     # stage 14.9 ms against 9.9 ms for the same network timed alone in one run).
+    # The fp32 block also times the bare network (the loaded generator on the same grid and
+    # condition, nothing around it) after every call: a network stage slower than that says
+    # the Predictor costs something, one as slow says the machine was slow in those seconds.
     for precision, (predictor, kwargs) in runs.items():
         for _ in range(3):  # warm-up
             predictor.predict(depth, camera, **kwargs)
-        stages = [predictor.predict(depth, camera, **kwargs).timings_ms for _ in range(reps)]
+        bare = bare_network(predictor, depth, camera, kwargs) if precision == "fp32" else None
+        stages, bare_ms = [], []
+        for _ in range(reps):
+            stages.append(predictor.predict(depth, camera, **kwargs).timings_ms)
+            if bare is not None:
+                started = time.perf_counter()
+                bare()
+                bare_ms.append(1e3 * (time.perf_counter() - started))
         out[precision] = {k: min(s[k] for s in stages) for k in stages[0]}
+        if bare_ms:
+            out[precision]["bare_network"] = min(bare_ms)
     return out
+
+
+def bare_network(predictor, depth, camera, kwargs):
+    """A call of the predictor's generator alone on the grid and condition `predict` builds."""
+    grid, _ = predictor.depth_to_grid(*predictor.read_depth(depth, camera), kwargs["roi"])
+    force = predictor.force_n(kwargs["force_n"], None)
+    raw = predictor.raw_conditions(predictor.condition(kwargs["material"], force,
+                                                      kwargs["load_position_m"]))
+    module = PrimaryOutput(predictor.loaded.generator).eval()
+    occupancy = torch.from_numpy(grid[None, None].astype(np.float32))
+    encoded = torch.from_numpy(predictor.loaded.encoder.encode(raw))
+
+    def call():
+        with torch.inference_mode():
+            return module(occupancy, encoded)
+
+    return call
 
 
 def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
@@ -394,12 +423,15 @@ def report(results: dict) -> str:
         lines += ["## End-to-end `Predictor.predict` (640×480 depth image → verdict)", "",
                   f"Checkpoint: {pred['checkpoint']}. Best of {pred['reps']} calls per stage, each "
                   "precision timed in its own block (ms):", "",
-                  "| precision | conditions | depth → grid | network | readout | total |",
-                  "|---|---|---|---|---|---|"]
+                  "| precision | conditions | depth → grid | network | readout | total | "
+                  "bare network, same rounds |",
+                  "|---|---|---|---|---|---|---|"]
         for precision in ("fp32", "bf16"):
             t = pred[precision]
+            bare = f"{t['bare_network']:.1f}" if "bare_network" in t else "—"
             lines.append(f"| {precision} | {t['conditions']:.1f} | {t['depth_to_grid']:.1f} | "
-                         f"{t['network']:.1f} | {t['readout']:.1f} | {t['total']:.1f} |")
+                         f"{t['network']:.1f} | {t['readout']:.1f} | {t['total']:.1f} | "
+                         f"{bare} |")
         lines.append("")
     if results.get("accuracy"):
         acc = results["accuracy"]
