@@ -198,7 +198,7 @@ def median_smoothed(sag: np.ndarray, radius: int) -> np.ndarray:
     defined = ~np.isnan(sag)
     along_x = defined.any(axis=-1).reshape(-1, sag.shape[-2]).any(axis=0)
     along_y = defined.any(axis=-2).reshape(-1, sag.shape[-1]).any(axis=0)
-    smoothed = np.full(sag.shape, np.nan)
+    smoothed = np.full(sag.shape, np.nan, dtype=sag.dtype if sag.dtype.kind == "f" else float)
     if not along_x.any():
         return smoothed
     (x0, x1), (y0, y1) = ((int(np.argmax(a)), len(a) - int(np.argmax(a[::-1])))
@@ -241,7 +241,8 @@ def max_of_median_smoothed(sag: np.ndarray, radius: int) -> tuple[float, int, in
     The same numbers as filtering the whole map, with medians taken only where one can reach
     the maximum: the median at the raw maximum's column is a lower bound T, and a window's
     median is ≥ T only if at least half of its defined values are (its upper middle value
-    is). A plank's sag map leaves a few dozen such columns of ~1800 (0.1 against 0.4 ms)."""
+    is). A plank's sag map leaves a few dozen such columns of ~1800 (0.31 against 0.43 ms
+    for the whole map and its argmax, on a 2-core AVX2 EPYC)."""
     defined = ~np.isnan(sag)
     if not defined.any():
         return None
