@@ -217,9 +217,7 @@ def _median_of_windows(sag: np.ndarray, defined: np.ndarray, radius: int) -> np.
     padded = np.pad(sag, pad, constant_values=np.nan)
     if width == 3:
         ordered = _sorted_3x3_windows(padded)
-        mask = np.pad(defined, pad).astype(np.int8)  # defined values per window: a box sum
-        rows = mask[..., :-2, :] + mask[..., 1:-1, :] + mask[..., 2:, :]
-        count = rows[..., :-2] + rows[..., 1:-1] + rows[..., 2:]
+        count = _window_sums(defined, radius)
         low = np.choose(np.maximum(count - 1, 0) // 2, ordered)
         high = np.choose(count // 2, ordered)
     else:
@@ -274,11 +272,13 @@ def _medians_at(padded: np.ndarray, count: np.ndarray, columns: np.ndarray,
 
 
 def _window_sums(mask: np.ndarray, radius: int) -> np.ndarray:
-    """Per column, how many True a (2r+1)² window centred on it holds (outside counts none)."""
-    padded = np.pad(mask, radius).astype(np.int16)
-    size = mask.shape
-    rows = sum(padded[k:k + size[0], :] for k in range(2 * radius + 1))
-    return sum(rows[:, k:k + size[1]] for k in range(2 * radius + 1))
+    """Per column of a (..., X, Y) mask, how many True the (2r+1)² window centred on it holds
+    (outside the map counts none): a box sum, one axis at a time."""
+    pad = [(0, 0)] * (mask.ndim - 2) + [(radius, radius), (radius, radius)]
+    padded = np.pad(mask, pad).astype(np.int16)
+    x, y = mask.shape[-2:]
+    rows = sum(padded[..., k:k + x, :] for k in range(2 * radius + 1))
+    return sum(rows[..., k:k + y] for k in range(2 * radius + 1))
 
 
 def _sorted_3x3_windows(padded: np.ndarray) -> list[np.ndarray]:
