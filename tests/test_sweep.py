@@ -169,6 +169,38 @@ def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores)
                         report["groups"]["1"]["metrics"]["val/deflection_error_vox"]["mean"])
 
 
+def test_an_ablation_over_list_values_reports_them_under_keys_mlflow_accepts(stores):
+    """A searched list (`model.critic.channels=[4,8]`) groups the report by its text, and the
+    parent run's metrics carry it as `4-8`: MLflow refuses brackets and commas in a key, which
+    once failed a finished 10-training study at its last step."""
+    choices = "['[4,8]','[8,8]']"
+    spec, _ = sweep_from_overrides(sweep_overrides(
+        stores, sweep="condition_layer_ablation", train_overrides="['trainer.max_epochs=1']",
+        evaluate_fn="sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])},
+        **{"report.group_by": "channels", "params.seed.choices": "[0,1]"})
+        + ["~sweep.params.condition_layer",
+           f"+sweep.params.channels={{type:categorical,choices:{choices},"
+           "override:model.critic.channels}"])
+    result = run_sweep(spec)
+    assert set(result.report["groups"]) == {"[4,8]", "[8,8]"}
+    client = MlflowClient(stores["tracking_uri"])
+    metrics = client.get_run(result.parent_run_id).data.metrics
+    for key, group in result.report["groups"].items():
+        stat = group["metrics"]["val/deflection_error_vox"]
+        assert stat["n"] == 2
+        name = "ablation/" + key.strip("[]").replace(",", "-") + "/val_deflection_error_vox_mean"
+        assert math.isclose(metrics[name], stat["mean"])
+
+
+def test_key_part_keeps_what_mlflow_accepts_and_replaces_the_rest():
+    from defonet.tracking.studies import key_part
+
+    assert key_part(1) == "1" and key_part("0.95") == "0.95" and key_part("a b:c/d_e-f") == "a b:c/d_e-f"
+    assert key_part("[8,16,32,64]") == "8-16-32-64"
+    assert key_part("beta=0.9") == "beta-0.9" and key_part("(1, 2)") == "1- 2"
+    assert key_part("[]") == "-"
+
+
 def test_a_resumed_grid_sweep_runs_every_cell_once(stores):
     """A grid sweep stopped after one trial and resumed by a new process (or a second worker)
     covers the grid exactly: the cells the study stores by index mean the same cells to every

@@ -263,9 +263,11 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     for key, group in groups.items():
         for metric, stat in group["metrics"].items():
             safe = metric.replace("/", "_")
-            client.log_metric(parent_id, f"ablation/{key}/{safe}_mean", stat["mean"])
-            client.log_metric(parent_id, f"ablation/{key}/{safe}_std", stat["std"])
+            prefix = f"ablation/{tracking.key_part(key)}/{tracking.key_part(safe)}"
+            client.log_metric(parent_id, f"{prefix}_mean", stat["mean"])
+            client.log_metric(parent_id, f"{prefix}_std", stat["std"])
     if report["winner"] is not None:
-        client.set_tag(parent_id, f"ablation.winner.{spec.report.group_by}", report["winner"])
+        client.set_tag(parent_id, f"ablation.winner.{tracking.key_part(spec.report.group_by)}",
+                       report["winner"])
     report["paths"] = {"json": str(json_path), "md": str(md_path), "png": str(png_path)}
     return report

@@ -9,6 +9,7 @@ closed on resume, and no run is ever left RUNNING.
 
 from __future__ import annotations
 
+import re
 import tempfile
 from pathlib import Path
 
@@ -24,6 +25,15 @@ RUN_ID_ATTR = "mlflow_run_id"
 
 #: Optuna trial state → MLflow run status. A pruned trial was stopped on purpose: KILLED.
 RUN_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "KILLED", "FAIL": "FAILED"}
+
+#: What MLflow refuses in a metric or tag key (it allows alphanumerics, _ - . space : /).
+_NOT_IN_A_KEY = re.compile(r"[^0-9A-Za-z_\-. :/]+")
+
+
+def key_part(value) -> str:
+    """A value as part of an MLflow metric or tag key: a searched list like `[8,16,32,64]`
+    becomes `8-16-32-64` (MLflow rejects the brackets and commas, after the study has run)."""
+    return _NOT_IN_A_KEY.sub("-", str(value)).strip("-") or "-"
 
 
 def artifact_root_for(tracking_uri: str) -> str | None:
