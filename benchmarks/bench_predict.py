@@ -533,6 +533,10 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
         # retrained model: model.generator.head_kernel=2; its accuracy is in the README)
         ("slim, head kernel 2 (fewer FLOPs at 64³)",
          torch_runner(fresh(dict(slim_spec, head_kernel=2))), None, True),
+        # and half the widths at 64³ and 32³ (sweep=width_ablation: its accuracy over 5
+        # seeds is in the README and reports/ablation_width.md)
+        ("slim, first levels 4/8 channels (narrower at 64³/32³)",
+         torch_runner(fresh(dict(slim_spec, channels=[4, 8, 32, 64]))), None, True),
     ]
     if openvino_installed():
         import openvino

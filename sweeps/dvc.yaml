@@ -1,6 +1,6 @@
-# The ablations: the critic's condition layer (every valid layer × 3 seeds) and the loss weight
-# beta (4 values × 3 seeds), both on the bridge dataset.
-# Fifteen and twelve trainings do not fit the default CPU budget, so they live outside the
+# The ablations: the critic's condition layer (every valid layer × 3 seeds), the loss weight
+# beta (4 values × 3 seeds) and the first levels' width (2 × 5 seeds), all on the bridge dataset.
+# Fifteen, twelve and ten trainings do not fit the default CPU budget, so they live outside the
 # default target:
 #   dvc repro sweeps/dvc.yaml
 stages:
@@ -52,6 +52,33 @@ stages:
       - reports/ablation_beta.png
     metrics:
       - reports/ablation_beta.json:
+          cache: false
+
+  # How narrow the full-resolution levels may be: the slim widths against a first level of 4
+  # channels (and 8 at 16³) × 5 seeds on the bridge, 6 epochs each (equal epochs).
+  ablation_width:
+    wdir: ..
+    cmd: python src/sweep.py sweep=width_ablation
+    deps:
+      - src/sweep.py
+      - src/defonet/sweeps
+      - src/defonet/evaluation/significance.py
+      - src/defonet/evaluation/metrics.py
+      - src/defonet/training.py
+      - src/defonet/models
+      - src/defonet/data
+      - conf/sweep.yaml
+      - conf/sweep
+      - conf/train.yaml
+      - conf/model
+      - conf/loss
+      - data/datasets/bridge
+    outs:
+      - reports/ablation_width.md:
+          cache: false
+      - reports/ablation_width.png
+    metrics:
+      - reports/ablation_width.json:
           cache: false
 
   # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment

@@ -250,6 +250,28 @@ def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_b
         assert {"test/coverage", "test/interval_width_cm"} <= set(spec.report.metrics)
 
 
+def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
+    """Every width choice composes into the train config as that generator (the override
+    reaches the model) and every training gets the same epochs."""
+    from defonet.models.generator import GeneratorSpec
+    from defonet.sweeps import compose_train
+
+    spec, _ = sweep_from_overrides(["sweep=width_ablation"])
+    params = {p.name: p for p in spec.params}
+    assert set(params) == {"channels", "seed"} and params["seed"].choices == (0, 1, 2, 3, 4)
+    assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
+    assert "trainer.max_epochs=6" in spec.train_overrides
+    assert "trainer.max_time=null" in spec.train_overrides
+    widths = []
+    for choice in params["channels"].choices:
+        cfg = compose_train(spec, [params["channels"].override_for(choice)])
+        generator = GeneratorSpec.from_config(cfg.model, condition_dim=1)
+        widths.append(generator.channels)
+        assert list(generator.channels) == [int(c) for c in choice.strip("[]").split(",")]
+    assert widths[0] == (8, 16, 32, 64)  # the slim default is the reference group
+    assert len(set(widths)) == len(widths)
+
+
 @pytest.mark.parametrize("override, culprit", [
     ("sweep.sampler=annealing", "sweep.sampler"),
     ("sweep.params.alpha.low=2.0", "sweep.params.alpha"),
