@@ -1,5 +1,7 @@
 """The sub-pixel form of a stride-2 transposed convolution is the same linear map."""
 
+import shutil
+
 import pytest
 import torch
 
@@ -75,3 +77,19 @@ def test_the_generator_gives_the_same_output_with_either_head():
     assert head_taps(fast) is not None and head_taps(slow) is None
     for key in ("logits", "tsdf"):
         torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None,
+                    reason="torch.compile's CPU backend needs a C++ compiler")
+def test_torch_compile_of_the_inference_generator_gives_the_eager_output():
+    """The interleave writes through a strided view of its output (`out=`), which inductor
+    once failed to lower ("Cannot view a tensor ..."): a compiled generator could not predict."""
+    torch.manual_seed(5)
+    generator = Generator(generator_spec(resolution=16, channels=(4, 8), latent_dim=8,
+                                         decoder_coordinates=True)).eval()
+    x = (torch.rand(1, 1, 16, 16, 16) > 0.6).float()
+    with torch.inference_mode():
+        eager = generator(x, torch.zeros(1, 0))
+        compiled = torch.compile(generator, dynamic=False)(x, torch.zeros(1, 0))
+    for key in ("logits", "tsdf"):
+        torch.testing.assert_close(compiled[key], eager[key], rtol=1e-5, atol=1e-5)

@@ -81,12 +81,19 @@ def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor
         (batch, c_out, r, 2, r, 2, r, 2),
         (phases.stride(0), p**3, plane, 4 * phase_stride + plane, p, 2 * phase_stride + p, 1,
          phase_stride + 1))
-    out = first.new_empty(batch, c_out, 2 * r, 2 * r, 2 * r)
+    if offset is not None:  # viewed like the interleaved output, a bias broadcast everywhere
+        offset = (offset.reshape(-1, c_out, r, 2, r, 2, r, 2) if offset.dim() == 5 else
+                  offset.view(1, c_out, 1, 1, 1, 1, 1, 1))
+    shape = (batch, c_out, 2 * r, 2 * r, 2 * r)
+    if torch.compiler.is_compiling():
+        # torch.compile lowers an `out=` into a strided view of the output wrongly (inductor:
+        # "Cannot view a tensor ..."); a fresh result in the output's order it fuses itself.
+        interleaved = source if offset is None else source + offset
+        return interleaved.contiguous().view(shape)
+    out = first.new_empty(shape)
     interleaved = out.view(batch, c_out, r, 2, r, 2, r, 2)
     if offset is None:
         interleaved.copy_(source)
-    else:  # viewed like `interleaved`, a bias broadcast over every position
-        offset = (offset.reshape(-1, c_out, r, 2, r, 2, r, 2) if offset.dim() == 5 else
-                  offset.view(1, c_out, 1, 1, 1, 1, 1, 1))
+    else:
         torch.add(source, offset, out=interleaved)
     return out
