@@ -387,9 +387,18 @@ def report(results: dict) -> str:
             f"{fem_ms / b1:.1f}× | {'—' if delta is None else f'{delta:.2g}'} | "
             f"{'—' if flips is None else f'{100 * flips:.3f} %'} |"
         )
-    best = min(results["compact"], key=lambda r: r["batch1"]["min_ms"])
-    lines += ["", f"Baseline compact fp32 batch 1: {fmt(base)} ms; fastest: {best['variant']} "
-              f"{fmt(best['batch1']['min_ms'])} ms. Goal: ≤ 10 ms.", ""]
+    # The ratios and the goal are the default model's (slim, what `make repro` trains) in its
+    # fastest numerically-equal form; a row of another architecture is a different model.
+    best = min((r for r in results["compact"] if r["family"] == "slim"),
+               key=lambda r: r["batch1"]["min_ms"])
+    overall = min(results["compact"], key=lambda r: r["batch1"]["min_ms"])
+    other = ("" if overall is best else
+             f"; fastest row: {overall['variant']} {fmt(overall['batch1']['min_ms'])} ms"
+             + (" (another architecture, a model of its own)" if overall["family"] is None
+                else ""))
+    lines += ["", f"Baseline compact fp32 batch 1: {fmt(base)} ms; the default model (slim) at "
+              f"its fastest: {best['variant']} {fmt(best['batch1']['min_ms'])} ms{other}. "
+              "Goal: ≤ 10 ms.", ""]
     lines += ["## FEM (physics.fem.solve) for the same scenes", "",
               "| scene | unknowns | cold solve (ms) | warm solve, cached factorisation (ms) | "
               "max deflection (mm) |", "|---|---|---|---|---|"]
@@ -403,7 +412,7 @@ def report(results: dict) -> str:
         f"{name}: cold {row['cold_ms'] / fastest_ms:.1f}×"
         + ("" if math.isnan(row["warm_ms"]) else f", warm {row['warm_ms'] / fastest_ms:.1f}×")
         for name, row in fem.items())
-    lines += ["", f"FEM time / fastest prediction ({best['variant']}, "
+    lines += ["", f"FEM time / the default model's fastest prediction ({best['variant']}, "
               f"{fmt(fastest_ms)} ms), measured in this run: {ratios}. Our FEM is itself fast "
               "(structured quadratic bricks, one cached SuperLU factorisation per plank), so "
               "on planks the network's edge is modest; it grows with the mesh (foam) and "
@@ -573,7 +582,7 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
     for name, runner, family, _ in variants:
         for _ in range(3):  # warm-up: oneDNN primitive creation, ORT arena
             output = runner(*batch1)
-        row = {"variant": name, "times1": [], "times16": []}
+        row = {"variant": name, "family": family, "times1": [], "times16": []}
         if family and not name.endswith(("(baseline)", "channels fp32")):
             row.update(compare(references[family], output))
         if name.endswith(("(baseline)", "channels fp32")):
