@@ -268,7 +268,8 @@ def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
         generator = GeneratorSpec.from_config(cfg.model, condition_dim=1)
         widths.append(generator.channels)
         assert list(generator.channels) == [int(c) for c in choice.strip("[]").split(",")]
-    assert widths[0] == (8, 16, 32, 64)  # the slim default is the reference group
+    default = GeneratorSpec.from_config(compose_train(spec, []).model, condition_dim=1)
+    assert widths[0] == default.channels  # the default model is the reference group
     assert len(set(widths)) == len(widths)
 
 

@@ -1,4 +1,4 @@
-# How narrow the full-resolution levels may be (issue: ≤ 10 ms fp32 on AVX2 CPUs). The first
+# How narrow the full-resolution levels may be (for the ≤ 10 ms fp32 goal on AVX2 CPUs). The first
 # encoder level's width is also the 32³ decoder level's and the 64³ head's input, the levels
 # that take most of a CPU prediction (docs/architecture.md). The slim widths against narrower
 # first levels × 5 seeds on the bridge, the IcGAN defaults otherwise, equal epochs (no
@@ -18,7 +18,7 @@ pruner:
   kind: none
 test_metrics: true                    # evaluate each trial's generator.pt on the test split
 # The CPU profile, 6 epochs each (what the pipeline's 2.5-minute cap reaches): 10 trainings in
-# ~30 min on 2 cores.
+# 21 min on a 2-core AVX2 EPYC.
 train_overrides: ["profile=cpu", "trainer.max_epochs=6", "trainer.max_time=null"]
 params:
   channels:

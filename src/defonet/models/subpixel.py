@@ -86,8 +86,8 @@ def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor
                   offset.view(1, c_out, 1, 1, 1, 1, 1, 1))
     shape = (batch, c_out, 2 * r, 2 * r, 2 * r)
     if torch.compiler.is_compiling():
-        # torch.compile lowers an `out=` into a strided view of the output wrongly (inductor:
-        # "Cannot view a tensor ..."); a fresh result in the output's order it fuses itself.
+        # inductor cannot lower an `out=` into this strided view of the output ("Cannot view
+        # a tensor ..."): compiled, the interleave makes a fresh tensor, fused with the add.
         interleaved = source if offset is None else source + offset
         return interleaved.contiguous().view(shape)
     out = first.new_empty(shape)
