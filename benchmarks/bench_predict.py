@@ -127,16 +127,56 @@ def onnx_bytes(module, batch1) -> tuple[bytes, float]:
 
 
 def onnx_session(module, batch1, threads: int):
+    model, export_s = onnx_bytes(module, batch1)
+    return session_of(model, threads), export_s, len(model)
+
+
+#: The ONNX Runtime static int8 row's name: a quantised network, so not held to the engines'
+#: fp32 tolerance (its accuracy is in the accuracy table).
+STATIC_INT8 = "ONNX Runtime static int8"
+
+
+def onnx_int8_session(module, batch1, calibration, threads: int):
+    """An ONNX Runtime session of the module quantised to static int8 (QDQ, int8 weights per
+    output channel, uint8 activations with ranges from `calibration`, a list of
+    (occupancy, condition) tensor pairs), and the quantisation's seconds."""
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+
+    class Calibration(CalibrationDataReader):
+        def __init__(self):
+            self.feeds = iter({"occupancy": x.numpy(), "condition": c.numpy()}
+                              for x, c in calibration)
+
+        def get_next(self):
+            return next(self.feeds, None)
+
+    model, _ = onnx_bytes(module, batch1)
+    with tempfile.TemporaryDirectory() as folder:
+        fp32, int8 = Path(folder) / "fp32.onnx", Path(folder) / "int8.onnx"
+        fp32.write_bytes(model)
+        t = time.perf_counter()
+        quantize_static(str(fp32), str(int8), Calibration(), quant_format=QuantFormat.QDQ,
+                        per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8)
+        quantise_s = time.perf_counter() - t
+        quantised = int8.read_bytes()
+    return session_of(quantised, threads), quantise_s
+
+
+def session_of(model: bytes, threads: int):
     import onnxruntime as ort
 
-    model, export_s = onnx_bytes(module, batch1)
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
     # every graph rewrite ORT has (its default, stated: fusions and layout changes included)
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
-    return session, export_s, len(model)
+    return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
 def openvino_request(module, batch1, threads: int, hint: str):
@@ -325,6 +365,20 @@ def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
                 for i in range(len(indices))]
         return to_primary(torch.from_numpy(np.concatenate(outs)))
 
+    def int8_variant():  # calibrated on training inputs, never on the split it is scored on
+        train = dataset.indices("train")[:16]
+        calibration_grids = torch.from_numpy(np.stack(
+            [dataset.arrays(i)["input"] for i in train]).astype(np.float32)).unsqueeze(1)
+        calibration_codes = torch.from_numpy(loaded.encoder.encode(dataset.condition_matrix(train)))
+        session, _ = onnx_int8_session(
+            module, (grids[:1], encoded[:1]),
+            [(calibration_grids[i:i + 1], calibration_codes[i:i + 1]) for i in range(len(train))],
+            threads)
+        outs = [session.run(None, {"occupancy": grids[i:i + 1].numpy(),
+                                   "condition": encoded[i:i + 1].numpy()})[0]
+                for i in range(len(indices))]
+        return to_primary(torch.from_numpy(np.concatenate(outs)))
+
     def openvino_variant():
         request = openvino_request(module, (grids[:1], encoded[:1]), threads, "LATENCY")
         outs = [next(iter(request.infer([grids[i:i + 1].numpy(),
@@ -335,7 +389,7 @@ def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
     rows = []
     variants = {"fp32": torch_variant, "bf16 autocast": lambda: torch_variant(autocast=True),
                 "channels-last": lambda: torch_variant(channels_last=True),
-                "ONNX Runtime": onnx_variant}
+                "ONNX Runtime": onnx_variant, STATIC_INT8: int8_variant}
     if openvino_installed():
         variants["OpenVINO"] = openvino_variant
     for name, fn in variants.items():
@@ -419,7 +473,8 @@ def report(results: dict) -> str:
               "vanishes against COMSOL.", "",
               "The paper's COMSOL took 12 min 45 s per case; its prediction ~1 s on a "
               "Titan X GPU.", ""]
-    onnx = [r for r in results["compact"] if "ONNX" in r["variant"] or "OpenVINO" in r["variant"]]
+    onnx = [r for r in results["compact"] if ("ONNX" in r["variant"] or "OpenVINO" in r["variant"])
+            and STATIC_INT8 not in r["variant"]]
     if onnx:
         lines += ["## Inference engines against PyTorch fp32 (same weights)", ""]
         for row in onnx:
@@ -491,6 +546,23 @@ def onnx_runner(module, batch1, threads: int, notes: list[str], name: str):
     return run
 
 
+def int8_runner(module, batch1, threads: int, notes: list[str]):
+    """Static int8 through ONNX Runtime, calibrated on 8 plank inputs under random conditions
+    (the weights are random here too; the accuracy table quantises the trained checkpoint)."""
+    generator = torch.Generator().manual_seed(1)
+    calibration = [(plank_input(1), torch.rand(batch1[1].shape, generator=generator))
+                   for _ in range(8)]
+    session, quantise_s = onnx_int8_session(module, batch1, calibration, threads)
+    notes.append(f"- {STATIC_INT8}: QDQ, int8 weights per output channel, uint8 activations "
+                 f"calibrated on 8 inputs (onnxruntime.quantization, {quantise_s:.1f} s).")
+
+    def run(x, c):
+        return torch.from_numpy(session.run(None, {"occupancy": x.numpy(),
+                                                   "condition": c.numpy()})[0])
+
+    return run
+
+
 def openvino_installed() -> bool:
     try:
         import openvino  # noqa: F401
@@ -537,6 +609,8 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
         ("slim + bf16 + channels-last",
          torch_runner(fresh(slim_spec), autocast=True, channels_last=True), "slim", True),
         ("slim ONNX Runtime", onnx_runner(fresh(slim_spec), batch1, args.threads, notes, "slim"),
+         "slim", True),
+        (f"slim {STATIC_INT8}", int8_runner(fresh(slim_spec), batch1, args.threads, notes),
          "slim", True),
         # a model-side lever: a 2×2×2 head kernel does 8× fewer FLOPs at the 64³ level (a
         # retrained model: model.generator.head_kernel=2; its accuracy is in the README)
