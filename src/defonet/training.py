@@ -37,6 +37,7 @@ from defonet.data.datamodule import DefoDataModule
 from defonet.errors import ConfigError, UserError, one_line
 from defonet.models.checkpoint import atomic_torch_save, save_generator
 from defonet.models.critic import CriticSpec
+from defonet.models.distill import DistillSpec, load_teacher
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import IcGAN
 from defonet.models.settings import CalibrationSpec, LossSpec, OptimSpec, TrainerSpec
@@ -48,7 +49,7 @@ LIGHTNING_DIR = "lightning"
 RUN_ID_FILE = "mlflow_run_id"
 #: What a resume must match: the dataset's hash and the config groups that shape the network.
 IDENTITY_FILE = "run_identity.json"
-IDENTITY_GROUPS = ("model", "loss", "condition")
+IDENTITY_GROUPS = ("model", "loss", "condition", "distill")
 MONITOR_MODES = ("min", "max")
 
 
@@ -113,9 +114,20 @@ def validate_config(cfg: DictConfig) -> None:
         from defonet.tracking.remote import HttpSettings
 
         HttpSettings.from_logger(cfg.logger)  # checks the logger.http_* values
+    if "distill" in cfg:
+        _distill_spec(cfg)
     metric, mode = monitor_of(cfg)
     require(metric.startswith("val/"), f"monitor.metric={metric!r} must be a val/ metric")
     require(mode in MONITOR_MODES, f"monitor.mode={mode!r} is not one of {list(MONITOR_MODES)}")
+
+
+def _distill_spec(cfg: DictConfig) -> DistillSpec:
+    """The `+distill=...` node, checked: a teacher given, a TSDF student."""
+    require(not OmegaConf.is_missing(cfg.distill, "teacher"),
+            "distill.teacher is not set (which generator.pt to learn from?)")
+    require(bool(cfg.model.generator.tsdf_head),
+            "distillation learns the teacher's TSDF: it needs model.generator.tsdf_head=true")
+    return DistillSpec.from_config(OmegaConf.to_container(cfg.distill, resolve=True))
 
 
 def monitor_of(cfg: DictConfig) -> tuple[str, str]:
@@ -428,6 +440,9 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     module = IcGAN(model_cfg, OmegaConf.to_container(cfg.loss, resolve=True),
                    OmegaConf.to_container(cfg.optim, resolve=True),
                    condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m)
+    if "distill" in cfg:
+        spec = _distill_spec(cfg)
+        module.distil_from(load_teacher(spec, datamodule.grid, datamodule.encoder), spec.weight)
 
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)

@@ -58,6 +58,7 @@ class IcGAN(L.LightningModule):
         self.loss = LossSpec.from_config(self.loss_cfg)
         self.optim = OptimSpec.from_config(dict(optim_cfg))
         self.pitch_m = float(pitch_m)
+        self._teacher = None  # models.distill, set by distil_from
         self.generator = build_generator(self.model_cfg, condition_dim)
         self.tsdf_head = self.generator.spec.tsdf_head
         self.truncation = self.generator.spec.truncation_voxels
@@ -119,6 +120,24 @@ class IcGAN(L.LightningModule):
             terms["tsdf_l1"] = l1
             terms["loss_ae"] = bce + self.loss.tsdf_weight * l1
         return terms
+
+    def distil_from(self, teacher, weight: float) -> None:
+        """Also learn the frozen `teacher` generator's TSDF, `weight` × its band-weighted L1
+        (models.distill). The teacher is no submodule: not trained, not saved, not exported."""
+        if not self.tsdf_head:
+            raise ValueError("distillation learns a TSDF: the student needs its TSDF head")
+        self.__dict__["_teacher"] = teacher.eval().requires_grad_(False)
+        self._distill_weight = float(weight)
+
+    def _distill_terms(self, out, x, c, loss_ae) -> dict[str, torch.Tensor]:
+        with torch.no_grad():
+            taught = self._teacher(x, c, ("tsdf",))["tsdf"]
+        l1 = tsdf_l1(out["tsdf"], taught, self.loss.tsdf_band_weight, self.truncation)
+        return {"distill_l1": l1, "loss_ae": loss_ae + self._distill_weight * l1}
+
+    def on_fit_start(self) -> None:
+        if self._teacher is not None:
+            self._teacher.to(self.device)
 
     def predicted_occupancy(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
         if self.tsdf_head:
@@ -212,6 +231,8 @@ class IcGAN(L.LightningModule):
             # The generator step must not leave gradients in (or spend time on) the critic.
             self.critic.requires_grad_(False)
         terms = self._ae_terms(out, batch)
+        if self._teacher is not None:
+            terms.update(self._distill_terms(out, x, c, terms["loss_ae"]))
         fake_scores = None
         if self.adversarial:
             fake = self._fake_channels(out)
