@@ -1,7 +1,8 @@
 # The ablations: the critic's condition layer (every valid layer × 3 seeds), the loss weight
-# beta (4 values × 3 seeds) and the first levels' width (2 × 5 seeds), all on the bridge dataset.
-# Fifteen, twelve and ten trainings do not fit the default CPU budget, so they live outside the
-# default target:
+# beta (4 values × 3 seeds), the first levels' width (2 × 5 seeds) and the narrower network
+# distilled from the pipeline's model (2 × 5 seeds), all on the bridge dataset. Fifteen, twelve,
+# ten and ten trainings do not fit the default CPU budget, so they live outside the default
+# target:
 #   dvc repro sweeps/dvc.yaml
 stages:
   ablation_condition_layer:
@@ -79,6 +80,35 @@ stages:
       - reports/ablation_width.png
     metrics:
       - reports/ablation_width.json:
+          cache: false
+
+  # The narrower network again, now distilled from the pipeline's bridge IcGAN (the teacher,
+  # a dependency) at two weights × the same 5 seeds and 6 epochs.
+  ablation_distill:
+    wdir: ..
+    cmd: python src/sweep.py sweep=distill_ablation
+    deps:
+      - src/sweep.py
+      - src/defonet/sweeps
+      - src/defonet/evaluation/significance.py
+      - src/defonet/evaluation/metrics.py
+      - src/defonet/training.py
+      - src/defonet/models
+      - src/defonet/data
+      - conf/sweep.yaml
+      - conf/sweep
+      - conf/train.yaml
+      - conf/model
+      - conf/loss
+      - conf/distill
+      - data/datasets/bridge
+      - models/bridge
+    outs:
+      - reports/ablation_distill.md:
+          cache: false
+      - reports/ablation_distill.png
+    metrics:
+      - reports/ablation_distill.json:
           cache: false
 
   # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment

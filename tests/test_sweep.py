@@ -273,6 +273,25 @@ def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
     assert len(set(widths)) == len(widths)
 
 
+def test_the_distillation_ablation_trains_the_narrow_student_from_the_pipeline_model():
+    """Its trials are the width ablation's narrower network learning from the pipeline's bridge
+    generator, at the same seeds and epochs, so the two reports line up group for group."""
+    from defonet.sweeps import compose_train
+
+    spec, _ = sweep_from_overrides(["sweep=distill_ablation"])
+    width, _ = sweep_from_overrides(["sweep=width_ablation"])
+    params = {p.name: p for p in spec.params}
+    assert set(params) == {"distill_weight", "seed"}
+    assert params["seed"].choices == {p.name: p for p in width.params}["seed"].choices
+    assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
+    narrow = {p.name: p for p in width.params}["channels"].choices[1]
+    cfg = compose_train(spec, [params["distill_weight"].override_for(4.0)])
+    assert list(cfg.model.generator.channels) == [int(c) for c in narrow.strip("[]").split(",")]
+    assert cfg.distill.teacher == "models/bridge/generator.pt" and cfg.distill.weight == 4.0
+    assert cfg.trainer.max_epochs == compose_train(width, []).trainer.max_epochs
+    assert cfg.trainer.max_time is None
+
+
 @pytest.mark.parametrize("override, culprit", [
     ("sweep.sampler=annealing", "sweep.sampler"),
     ("sweep.params.alpha.low=2.0", "sweep.params.alpha"),
