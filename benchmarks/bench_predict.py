@@ -358,12 +358,13 @@ def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
             x = grids.contiguous(memory_format=torch.channels_last_3d) if channels_last else grids
             return to_primary(module(x, encoded))
 
+    def one_by_one(run) -> np.ndarray:  # batch 1, as a robot calls it
+        return to_primary(torch.cat([run(grids[i:i + 1], encoded[i:i + 1])
+                                     for i in range(len(indices))]))
+
     def onnx_variant():
         session, _, _ = onnx_session(module, (grids[:1], encoded[:1]), threads)
-        outs = [session.run(None, {"occupancy": grids[i:i + 1].numpy(),
-                                   "condition": encoded[i:i + 1].numpy()})[0]
-                for i in range(len(indices))]
-        return to_primary(torch.from_numpy(np.concatenate(outs)))
+        return one_by_one(session_runner(session))
 
     def int8_variant():  # calibrated on training inputs, never on the split it is scored on
         train = dataset.indices("train")[:16]
@@ -374,10 +375,7 @@ def accuracy_on_dataset(checkpoint: Path, dataset_path: Path, threads: int,
             module, (grids[:1], encoded[:1]),
             [(calibration_grids[i:i + 1], calibration_codes[i:i + 1]) for i in range(len(train))],
             threads)
-        outs = [session.run(None, {"occupancy": grids[i:i + 1].numpy(),
-                                   "condition": encoded[i:i + 1].numpy()})[0]
-                for i in range(len(indices))]
-        return to_primary(torch.from_numpy(np.concatenate(outs)))
+        return one_by_one(session_runner(session))
 
     def openvino_variant():
         request = openvino_request(module, (grids[:1], encoded[:1]), threads, "LATENCY")
@@ -538,12 +536,7 @@ def onnx_runner(module, batch1, threads: int, notes: list[str], name: str):
     session, export_s, size = onnx_session(module, batch1, threads)
     notes.append(f"- ONNX export of {name}: {export_s:.1f} s, {size / 1e6:.1f} MB (opset 17, "
                  "TorchScript exporter; onnxruntime CPUExecutionProvider).")
-
-    def run(x, c):
-        return torch.from_numpy(session.run(None, {"occupancy": x.numpy(),
-                                                   "condition": c.numpy()})[0])
-
-    return run
+    return session_runner(session)
 
 
 def int8_runner(module, batch1, threads: int, notes: list[str]):
@@ -555,7 +548,11 @@ def int8_runner(module, batch1, threads: int, notes: list[str]):
     session, quantise_s = onnx_int8_session(module, batch1, calibration, threads)
     notes.append(f"- {STATIC_INT8}: QDQ, int8 weights per output channel, uint8 activations "
                  f"calibrated on 8 inputs (onnxruntime.quantization, {quantise_s:.1f} s).")
+    return session_runner(session)
 
+
+def session_runner(session):
+    """An ONNX Runtime session as a `(occupancy, condition) -> output` tensor function."""
     def run(x, c):
         return torch.from_numpy(session.run(None, {"occupancy": x.numpy(),
                                                    "condition": c.numpy()})[0])

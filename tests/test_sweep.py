@@ -250,6 +250,11 @@ def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_b
         assert {"test/coverage", "test/interval_width_cm"} <= set(spec.report.metrics)
 
 
+def named_widths(choice: str) -> list[int]:
+    """The channel list a width choice such as "[4,8,32,64]" names."""
+    return [int(c) for c in choice.strip("[]").split(",")]
+
+
 def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
     """Every width choice composes into the train config as that generator (the override
     reaches the model) and every training gets the same epochs."""
@@ -267,7 +272,7 @@ def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
         cfg = compose_train(spec, [params["channels"].override_for(choice)])
         generator = GeneratorSpec.from_config(cfg.model, condition_dim=1)
         widths.append(generator.channels)
-        assert list(generator.channels) == [int(c) for c in choice.strip("[]").split(",")]
+        assert list(generator.channels) == named_widths(choice)
     default = GeneratorSpec.from_config(compose_train(spec, []).model, condition_dim=1)
     assert widths[0] == default.channels  # the default model is the reference group
     assert len(set(widths)) == len(widths)
@@ -286,7 +291,7 @@ def test_the_distillation_ablation_trains_the_narrow_student_from_the_pipeline_m
     assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
     narrow = {p.name: p for p in width.params}["channels"].choices[1]
     cfg = compose_train(spec, [params["distill_weight"].override_for(4.0)])
-    assert list(cfg.model.generator.channels) == [int(c) for c in narrow.strip("[]").split(",")]
+    assert list(cfg.model.generator.channels) == named_widths(narrow)
     assert cfg.distill.teacher == "models/bridge/generator.pt" and cfg.distill.weight == 4.0
     assert cfg.trainer.max_epochs == compose_train(width, []).trainer.max_epochs
     assert cfg.trainer.max_time is None
