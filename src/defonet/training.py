@@ -46,6 +46,9 @@ GENERATOR_FILE = "generator.pt"
 METRICS_FILE = "train_metrics.json"
 CONFIG_FILE = "train_config.yaml"
 LIGHTNING_DIR = "lightning"
+#: Lightning's checkpoint names in LIGHTNING_DIR: the monitored best, and the latest epoch
+BEST_CKPT_NAME = "best"
+LAST_CKPT_NAME = "last"
 RUN_ID_FILE = "mlflow_run_id"
 #: What a resume must match: the dataset's hash and the config groups that shape the network.
 IDENTITY_FILE = "run_identity.json"
@@ -135,11 +138,17 @@ def monitor_of(cfg: DictConfig) -> tuple[str, str]:
     return str(cfg.monitor.metric), str(cfg.monitor.mode)
 
 
+def lightning_checkpoints(model_dir: Path) -> tuple[Path, Path]:
+    """(best, last): the Lightning checkpoints a training in `model_dir` writes."""
+    folder = model_dir / LIGHTNING_DIR
+    return folder / f"{BEST_CKPT_NAME}.ckpt", folder / f"{LAST_CKPT_NAME}.ckpt"
+
+
 def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
     value = cfg.get("ckpt_path")
     if value in (None, "", "null"):
         return None
-    path = model_dir / LIGHTNING_DIR / "last.ckpt" if value == "last" else Path(str(value))
+    path = lightning_checkpoints(model_dir)[1] if value == "last" else Path(str(value))
     if not path.is_file():
         raise UserError(f"ckpt_path={value}: no checkpoint at {path} to resume from")
     # A Lightning checkpoint is a zip; one cut short (a full disk, a copy interrupted) has no
@@ -447,15 +456,15 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)
     export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode)
-    best = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="best",
+    best = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename=BEST_CKPT_NAME,
                            monitor=monitor, mode=mode, auto_insert_metric_name=False,
                            enable_version_counter=False)
     # A monitor-free checkpoint of its own for `ckpt_path=last`: Lightning 2.6's save_last only
     # writes when the monitored checkpoint improved, so a resume would restart from the best
     # epoch, not the latest.
-    latest = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename="last", monitor=None,
-                             save_top_k=1, every_n_epochs=1, auto_insert_metric_name=False,
-                             enable_version_counter=False)
+    latest = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename=LAST_CKPT_NAME,
+                             monitor=None, save_top_k=1, every_n_epochs=1,
+                             auto_insert_metric_name=False, enable_version_counter=False)
     callbacks = [best, latest, export, EpochProgress(str(cfg.experiment_name), export),
                  PredictionImages(cfg.image_every_n_epochs, datamodule),
                  *extra_callbacks]

@@ -122,8 +122,7 @@ def seed_margins(spec: SweepSpec, groups: dict) -> dict:
     dataset = open_dataset(str(compose_train(spec, []).data.path))
     out = {}
     for key in sorted(groups, key=_sort_key):
-        paths = [Path(spec.output_dir) / spec.study_name / f"trial_{n:04d}" / "generator.pt"
-                 for n in groups[key]["trials"]]
+        paths = [spec.trial_dir(n) / "generator.pt" for n in groups[key]["trials"]]
         try:
             out[key] = compare_margins([load_generator(p) for p in paths], dataset)
         except UserError as exc:  # a seed too few, an uncalibrated or missing checkpoint

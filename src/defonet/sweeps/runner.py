@@ -563,7 +563,7 @@ class _TrialContext:
         self.last_trial = trial.number
         try:
             values = {p.name: p.suggest(trial, self.choices.get(p.name)) for p in self.spec.params}
-            trial_dir = Path(self.spec.output_dir) / self.spec.study_name / f"trial_{trial.number:04d}"
+            trial_dir = self.spec.trial_dir(trial.number)
             overrides = [self.spec.param(n).override_for(v) for n, v in values.items()]
             # A trial's folder is the sweep's own: a rerun study may train into it afresh.
             overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}",

@@ -176,6 +176,10 @@ class SweepSpec:
     def param(self, name: str) -> ParamSpec:
         return next(p for p in self.params if p.name == name)
 
+    def trial_dir(self, number: int) -> Path:
+        """The folder trial `number` trains into (its `paths.model_dir`)."""
+        return Path(self.output_dir) / self.study_name / f"trial_{number:04d}"
+
     def grid_size(self, choices: Mapping[str, Sequence]) -> int:
         return math.prod(len(choices[p.name]) for p in self.params)
 
