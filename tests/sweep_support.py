@@ -110,6 +110,12 @@ def fake_train(cfg, extra_callbacks=(), mlflow_parent_run_id=None) -> FakeTrainR
         def configure_optimizers(self):
             return torch.optim.SGD(self.parameters(), lr=float(cfg.optim.lr))
 
+    from defonet.training import lightning_checkpoints
+
+    model_dir = Path(str(cfg.paths.model_dir))
+    for path in lightning_checkpoints(model_dir):  # as a real training leaves beside its model
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"a Lightning checkpoint")
     data = torch.utils.data.DataLoader(torch.utils.data.TensorDataset(torch.zeros(2, 1)), batch_size=1)
     tags = {"mlflow.parentRunId": mlflow_parent_run_id} if mlflow_parent_run_id else {}
     logger = MLFlowLogger(experiment_name=str(cfg.logger.experiment_name),
@@ -120,8 +126,6 @@ def fake_train(cfg, extra_callbacks=(), mlflow_parent_run_id=None) -> FakeTrainR
                          num_sanity_val_steps=0, accelerator="cpu", devices=1)
     trainer.fit(Bowl(), data, data)
     value = float(trainer.callback_metrics["val/deflection_error_vox"])
-    model_dir = Path(str(cfg.paths.model_dir))
-    model_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = model_dir / "generator.pt"
     checkpoint.write_text(json.dumps({"alpha": alpha, "layer": layer, "seed": seed}))
     return FakeTrainResult(value, checkpoint, logger.run_id, {"val/deflection_error_vox": value})

@@ -16,6 +16,7 @@ from optuna.trial import TrialState
 
 from defonet.errors import ConfigError, UserError
 from defonet.sweeps import run_sweep, sweep_from_overrides
+from defonet.training import lightning_checkpoints
 from sweep_support import FAKE_TRAIN_FN, fake_error, fresh_tracking_uri, write_fake_conf
 
 
@@ -116,6 +117,18 @@ def test_pruned_and_failed_trials_are_recorded_not_left_running(stores):
     assert [runs[i].info.status for i in range(3)] == ["FINISHED", "KILLED", "FAILED"]
     assert [runs[i].data.tags["optuna.state"] for i in range(3)] == ["COMPLETE", "PRUNED", "FAIL"]
     assert "fake divergence" in runs[2].data.tags["optuna.error"]
+    # A finished trial (complete or pruned) drops its Lightning checkpoints, keeping its model;
+    # a failed one keeps them for whoever looks into the failure.
+    kept = [[p.is_file() for p in lightning_checkpoints(spec.trial_dir(n))] for n in range(3)]
+    assert kept == [[False, False], [False, False], [True, True]]
+    assert not (spec.trial_dir(0) / "lightning").exists()
+    assert (spec.trial_dir(0) / "generator.pt").is_file()
+
+
+def test_keep_checkpoints_keeps_a_finished_trials_lightning_checkpoints(stores):
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=1, keep_checkpoints="true"))
+    run_sweep(spec)
+    assert all(p.is_file() for p in lightning_checkpoints(spec.trial_dir(0)))
 
 
 def test_seeded_tpe_repeats_its_suggestions(stores, tmp_path):

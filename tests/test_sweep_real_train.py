@@ -17,6 +17,9 @@ from defonet.data.dataset import open_dataset
 from defonet.models.calibration import covered, readouts_m
 from defonet.models.checkpoint import load_generator
 from defonet.sweeps import run_sweep, sweep_from_overrides
+from defonet.tracking.models import checkpoint_from_uri
+from defonet.tracking.studies import RUN_ID_ATTR
+from defonet.training import lightning_checkpoints
 from factories import make_dataset
 from sweep_support import fresh_tracking_uri
 
@@ -63,8 +66,9 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
         # 4 validation samples cannot support a 90 % margin: every interval is unbounded
         assert trial.user_attrs["test/coverage"] == 1.0
         assert np.isnan(trial.user_attrs["test/interval_width_cm"])
-        checkpoint = tmp_path / "sweeps" / spec.study_name / f"trial_{trial.number:04d}" / "generator.pt"
-        assert checkpoint.is_file()
+        assert (spec.trial_dir(trial.number) / "generator.pt").is_file()
+        # finished: its ~90 MB of Lightning checkpoints are gone (sweep.keep_checkpoints=false)
+        assert not any(p.exists() for p in lightning_checkpoints(spec.trial_dir(trial.number)))
 
     report = json.loads((tmp_path / "reports" / "ablation_condition_layer.json").read_text())
     means = {k: g["metrics"]["val/deflection_error_vox"]["mean"] for k, g in report["groups"].items()}
@@ -85,6 +89,13 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
         layer = run.data.params["optuna.condition_layer"]
         logged = {k: v for k, v in run.data.params.items() if k.endswith("condition_layer")}
         assert layer in logged.values() and len(logged) >= 2
+    # Trials register nothing (sweep.register_models=false): no ablation variant can take the
+    # experiment's @best alias. A trial's run still loads by URI, as its own generator.pt.
+    assert client.search_registered_models() == []
+    run = children[0]
+    number = int(run.data.tags["optuna.trial_number"])
+    loaded = checkpoint_from_uri(f"runs:/{run.info.run_id}", tracking_uri, tmp_path / "download")
+    assert loaded.read_bytes() == (spec.trial_dir(number) / "generator.pt").read_bytes()
 
 
 def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp_path):
@@ -93,11 +104,18 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
                                        "sweep.params.beta.choices=[0.95,1.0]",
                                        "sweep.params.seed.choices=[0,1]",
                                        "sweep.report.margins=true",
+                                       "sweep.register_models=true", "sweep.keep_checkpoints=true",
                                        train_extra=("calibration.alpha=0.5",))
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
     assert sorted((t.params["beta"], t.params["seed"]) for t in study.trials) == [
         (0.95, 0), (0.95, 1), (1.0, 0), (1.0, 1)]
+    # asked for: every trial registered, and its Lightning checkpoints kept
+    versions = MlflowClient(tracking_uri).search_model_versions("name='defonet-bridge'")
+    assert sorted(v.run_id for v in versions) == sorted(
+        t.user_attrs[RUN_ID_ATTR] for t in study.trials)
+    assert all(path.is_file() for t in study.trials
+               for path in lightning_checkpoints(spec.trial_dir(t.number)))
     for trial in study.trials:
         errors = trial.user_attrs["test/deflection_errors_vox"]
         assert len(errors) == SPLITS["test"]

@@ -15,7 +15,11 @@ pruner:
   kind: median                        # median | none
   n_startup_trials: 3
   n_warmup_steps: 1                   # epochs reported before a trial may be pruned
-output_dir: outputs/sweeps            # trial checkpoints and best_config.yaml per study
+output_dir: outputs/sweeps            # each trial's generator.pt, and best_config.yaml per study
+keep_checkpoints: false               # true: a finished trial also keeps lightning/{best,last}.ckpt
+                                      #   (2 x ~46 MB for slim; no trial resumes from them)
+register_models: false                # true: every trial's generator becomes a version of
+                                      #   defonet-<experiment> and may take its @best alias
 tracking_uri: null                    # null: the train config's logger.tracking_uri
 mlflow_experiment: null               # null: the train config's MLflow experiment
 test_metrics: false                   # also evaluate each trial's generator.pt on the test split

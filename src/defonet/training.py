@@ -41,6 +41,7 @@ from defonet.models.distill import DistillSpec, load_teacher
 from defonet.models.generator import GeneratorSpec
 from defonet.models.icgan import IcGAN
 from defonet.models.settings import CalibrationSpec, LossSpec, OptimSpec, TrainerSpec
+from defonet.tracking.models import RUN_FILES_FOLDER
 
 GENERATOR_FILE = "generator.pt"
 METRICS_FILE = "train_metrics.json"
@@ -549,7 +550,8 @@ def _log_params(logger, params: dict[str, str]) -> None:
 
 def _log_artifacts(logger, model_dir: Path) -> None:
     client, run_id = logger.experiment, logger.run_id
-    for name, folder in ((GENERATOR_FILE, "model"), (METRICS_FILE, "model"), (CONFIG_FILE, "config")):
+    for name, folder in ((GENERATOR_FILE, RUN_FILES_FOLDER), (METRICS_FILE, RUN_FILES_FOLDER),
+                         (CONFIG_FILE, "config")):
         path = model_dir / name
         if path.is_file():
             client.log_artifact(run_id, str(path), artifact_path=folder)

@@ -16,6 +16,7 @@ and calls the same `train` function `src/train.py` uses.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -568,6 +569,11 @@ class _TrialContext:
             # A trial's folder is the sweep's own: a rerun study may train into it afresh.
             overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}",
                                                     "++overwrite=true"]
+            if not self.spec.register_models:
+                # A trial is a measurement, not a deliverable: registering it would let an
+                # ablation's variant (an autoencoder, a narrower network) take the
+                # experiment's @best alias that `defonet predict models:/…@best` loads.
+                overrides.append("++logger.register_model=false")
             trial.set_user_attr(OVERRIDES_ATTR, overrides)
             cfg = compose_train(self.spec, overrides)
             pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)
@@ -608,6 +614,8 @@ class _TrialContext:
         """Close the trial's run with its outcome; record the value curve on the parent."""
         self.current = None
         state = frozen.state.name
+        if state in ("COMPLETE", "PRUNED") and not self.spec.keep_checkpoints:
+            drop_lightning_checkpoints(self.spec.trial_dir(frozen.number))
         self.last_failed = state == "FAIL"
         self.last_error = frozen.user_attrs.get(ERROR_ATTR, "")
         run_id = frozen.user_attrs.get(tracking.RUN_ID_ATTR)
@@ -635,6 +643,17 @@ class _TrialContext:
             tracking.close_trial_run(self.client, run_id, state, error=reason)
         if frozen.state == TrialState.FAIL:
             _retry_callback(None)(study, frozen)
+
+
+def drop_lightning_checkpoints(trial_dir: Path) -> None:
+    """A finished trial's Lightning checkpoints (~90 MB for slim) serve nothing: a rerun trains
+    a trial afresh and the report reads its generator.pt. Only the files training writes go."""
+    from defonet.training import lightning_checkpoints
+
+    for path in lightning_checkpoints(trial_dir):
+        path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # not empty: something of the user's is kept
+        path.parent.rmdir()
 
 
 def _has_slot(study, trial, n_trials: float) -> bool:

@@ -131,6 +131,10 @@ class SweepSpec:
     metric: str
     pruner: PrunerSpec
     output_dir: str
+    #: a finished (complete or pruned) trial keeps its Lightning checkpoints
+    keep_checkpoints: bool
+    #: every trial registers its generator in the experiment's MLflow registered model
+    register_models: bool
     test_metrics: bool
     report: ReportSpec | None
     tracking_uri: str | None

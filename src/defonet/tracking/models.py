@@ -26,6 +26,9 @@ from defonet.tracking.stores import mlflow_client, sqlite_file
 
 #: The artifact path of the MLflow model inside its run.
 MODEL_ARTIFACT = "generator_model"
+#: The run's artifact folder of every training's exported files (`generator.pt` among them):
+#: a run without a logged model (a sweep trial) still loads from `runs:/<id>` through it.
+RUN_FILES_FOLDER = "model"
 #: The checkpoint's key among the pyfunc model's artifacts.
 CHECKPOINT_ARTIFACT = "generator"
 BEST_ALIAS = "best"
@@ -148,6 +151,21 @@ def _require_existing_store(uri: str, store: str) -> None:
                         "(set MLFLOW_TRACKING_URI to the store that holds it)")
 
 
+def _bare_run_artifact(uri: str, store: str) -> str:
+    """A bare `runs:/<id>`: its MLflow model, or where the run logged none (a sweep trial's run,
+    `logger.register_model=false`), the exported files it logged."""
+    run_id = uri.removeprefix("runs:/")
+    try:
+        logged = {a.path for a in mlflow_client(store).list_artifacts(run_id)}
+    except UserError:  # an unreachable server, said in one line
+        raise
+    except Exception:  # noqa: BLE001 - an unknown run: the download below names it
+        logged = set()
+    folder = RUN_FILES_FOLDER if RUN_FILES_FOLDER in logged and MODEL_ARTIFACT not in logged \
+        else MODEL_ARTIFACT
+    return f"{uri}/{folder}"
+
+
 def checkpoint_from_uri(uri: str, tracking_uri: str | None, folder: Path) -> Path:
     """Download the `generator.pt` behind a `models:/…` or `runs:/…` URI into `folder` and
     return its path; an unknown model, version or run is one `UserError` line."""
@@ -163,7 +181,7 @@ def checkpoint_from_uri(uri: str, tracking_uri: str | None, folder: Path) -> Pat
     _require_existing_store(uri, store)
     mlflow.set_tracking_uri(store)
     if uri.startswith("runs:/") and uri.rstrip("/").count("/") == 1:
-        uri = f"{uri.rstrip('/')}/{MODEL_ARTIFACT}"  # a bare run: its generator model
+        uri = _bare_run_artifact(uri.rstrip("/"), store)
     try:
         local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(folder)))
     except Exception as exc:  # noqa: BLE001 - MLflow's own errors name what is missing
