@@ -35,7 +35,8 @@ PYTHON = sys.executable
 LONG = os.environ.get("DEFONET_KILL_CAMPAIGN") == "long"
 POINTS = int(os.environ.get("DEFONET_KILL_POINTS", "20" if LONG else "1"))
 #: train and sweep points take ~30–60 s each: only the long campaign runs them
-SLOW_POINTS = POINTS if LONG else 0
+only_in_the_long_campaign = pytest.mark.skipif(
+    not LONG, reason="train and sweep kill points run in the long campaign only (make faults)")
 
 
 def kill_times(command: str, reference_s: float, n: int) -> list[float]:
@@ -156,7 +157,7 @@ def kill_time(base: Path, command: str, point: int, reference_argv) -> float:
         reference = base / "reference"
         reference.mkdir(parents=True)
         timing.write_text(json.dumps(run_to_end(reference_argv(reference), reference)))
-    return kill_times(command, json.loads(timing.read_text()), SLOW_POINTS)[point]
+    return kill_times(command, json.loads(timing.read_text()), POINTS)[point]
 
 
 def assert_no_run_left_running(tracking_db: Path) -> None:
@@ -168,9 +169,11 @@ def assert_no_run_left_running(tracking_db: Path) -> None:
         [(r.info.run_id, r.info.status) for r in runs]
 
 
-@pytest.mark.parametrize("point", range(SLOW_POINTS))
+@only_in_the_long_campaign
+@pytest.mark.parametrize("point", range(POINTS))
 def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factory):
     from defonet.models.checkpoint import load_generator
+    from defonet.training import lightning_checkpoints
 
     base, dataset = campaign(tmp_path_factory, "train")
 
@@ -183,7 +186,7 @@ def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factor
     work.mkdir()
     was_running = kill_at(argv(work), work, after_s)
     model_dir = work / "model"
-    rerun = ["ckpt_path=last"] if (model_dir / "lightning" / "last.ckpt").is_file() else \
+    rerun = ["ckpt_path=last"] if lightning_checkpoints(model_dir)[1].is_file() else \
         ["overwrite=true"]
     run_to_end([*argv(work), *rerun], work)
     report("train", [rerun[0] if was_running else "finished first"])
@@ -197,7 +200,8 @@ def test_a_training_killed_anywhere_resumes_to_max_epochs(point, tmp_path_factor
 
 
 # -- sweep ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("point", range(SLOW_POINTS))
+@only_in_the_long_campaign
+@pytest.mark.parametrize("point", range(POINTS))
 def test_a_sweep_killed_anywhere_finishes_with_exactly_n_trials(point, tmp_path_factory):
     import optuna
     from optuna.trial import TrialState
