@@ -81,6 +81,7 @@ def pipeline(tmp_path_factory) -> Path:
                MLFLOW_ARTIFACT_ROOT=str(root / "mlartifacts"), DEFONET_PROFILE="tiny")
     _run(["git", "init", "-q"], root, env)
     _run([str(BIN / "dvc"), "init", "-q"], root, env)
+    shutil.copy(REPO / ".dvcignore", root / ".dvcignore")
     _run([str(BIN / "dvc"), "repro"], root, env)
     return root
 
@@ -136,6 +137,25 @@ def test_second_repro_does_nothing_and_metrics_show(pipeline):
     text = shown.stdout
     for name in ("bridge", "foam", "generalisation"):
         assert f"reports/eval/{name}/metrics.json" in text
+
+
+@pytest.mark.e2e
+def test_bytecode_and_compiled_kernels_beside_the_code_change_no_stage(pipeline):
+    # What any later import writes next to a stage's code (Python without
+    # PYTHONDONTWRITEBYTECODE, numba's kernel cache) is not a change of that code.
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}")
+    cache = pipeline / "src" / "defonet" / "geometry" / "__pycache__"
+    written = [cache / "readout.cpython-311.pyc", cache / "kernels._gap-231.py311.nbi",
+               pipeline / "src" / "defonet" / "physics" / "fem.pyc"]
+    try:
+        for path in written:
+            path.parent.mkdir(exist_ok=True)
+            path.write_bytes(b"compiled on another machine")
+        status = _run([str(BIN / "dvc"), "status", "--json"], pipeline, env)
+    finally:
+        for path in written:
+            path.unlink()
+    assert json.loads(status.stdout) == {}
 
 
 @pytest.mark.e2e
