@@ -3,12 +3,31 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
 # Tests must never touch the project's own tracking stores.
 os.environ.setdefault("MLFLOW_TRACKING_URI", "sqlite:///:memory:")
 os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+
+ROOT = Path(__file__).resolve().parents[1]
+#: What defonet, MLflow, Optuna, Hydra and Lightning write into the working folder by default
+#: (MLflow puts the artifacts of an experiment made without a location in ./mlruns).
+PROJECT_OUTPUTS = ("mlruns", "mlartifacts", "mlflow.db", "optuna.db", "outputs", "multirun",
+                   "lightning_logs")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def the_project_folder_stays_untouched():
+    """Every test writes under its own tmp folder: a store or artifact folder that appears in
+    the project during the run fails the session, naming it."""
+    before = {name for name in PROJECT_OUTPUTS if (ROOT / name).exists()}
+    yield
+    appeared = sorted(n for n in PROJECT_OUTPUTS if (ROOT / n).exists() and n not in before)
+    if appeared:
+        pytest.fail(f"the tests wrote {appeared} into the project folder {ROOT}; "
+                    "give each store and artifact location a tmp_path", pytrace=False)
 
 
 @pytest.fixture

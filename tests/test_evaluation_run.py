@@ -152,7 +152,8 @@ def mlflow_run(tmp_path):
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri)
-    experiment_id = client.create_experiment("bridge")
+    experiment_id = client.create_experiment(  # not MLflow's default, ./mlruns in the project
+        "bridge", artifact_location=(tmp_path / "mlartifacts").as_uri())
     return uri, client, client.create_run(experiment_id).info.run_id
 
 

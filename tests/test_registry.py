@@ -15,6 +15,7 @@ from defonet.config import compose
 from defonet.errors import UserError
 from defonet.predictor import Predictor
 from defonet.tracking.models import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
+from defonet.tracking.studies import experiment_id_for
 from defonet.training import train
 from factories import make_dataset, tiny_train_overrides
 from predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view
@@ -104,7 +105,7 @@ def test_a_model_uri_against_a_missing_store_creates_none(tmp_path, monkeypatch,
 
 
 def _empty_run(store: str) -> str:
-    mlflow.set_tracking_uri(store)
-    mlflow.set_experiment("defonet-bridge")
-    with mlflow.start_run() as run:
-        return run.info.run_id
+    # Made as the product makes an experiment: artifacts beside the store (MLflow's default
+    # location would be ./mlruns in the project).
+    client = MlflowClient(store)
+    return client.create_run(experiment_id_for(client, "defonet-bridge", store)).info.run_id
