@@ -13,7 +13,6 @@ import functools
 import json
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,20 +23,22 @@ FAKE_TRAIN_FN = "sweep_support:fake_train"
 TESTS_DIR = Path(__file__).resolve().parent
 
 
-@functools.lru_cache(maxsize=1)
-def _template_store() -> Path:
-    """An empty, initialised MLflow sqlite store (creating its tables takes seconds)."""
+@functools.cache
+def _template_store(folder: Path) -> Path:
+    """An empty, initialised MLflow sqlite store in `folder` (creating its tables takes seconds)."""
     from mlflow.tracking import MlflowClient
 
-    path = Path(tempfile.mkdtemp(prefix="defonet-mlflow-template-")) / "mlflow.db"
+    path = folder / "mlflow-template.db"
     MlflowClient(f"sqlite:///{path}").search_experiments()
     return path
 
 
 def fresh_tracking_uri(folder: Path) -> str:
-    """A new MLflow sqlite store in `folder`: a copy of the initialised template."""
+    """A new MLflow sqlite store in `folder`: a copy of the initialised template, kept once per
+    pytest session folder (the parent of every tmp_path), so pytest removes it with the rest; a
+    folder of its own under /tmp was left behind by every test process."""
     target = Path(folder) / "mlflow.db"
-    shutil.copyfile(_template_store(), target)
+    shutil.copyfile(_template_store(Path(folder).resolve().parent), target)
     return f"sqlite:///{target}"
 
 

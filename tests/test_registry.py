@@ -43,7 +43,11 @@ def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path
     best_run = min(results, key=lambda r: r.monitor_value).run_id
     assert client.get_model_version_by_alias("defonet-bridge", BEST_ALIAS).run_id == best_run
     # The logged model carries the signature: input grid + raw condition -> the output grid.
-    info = mlflow.models.get_model_info(f"runs:/{results[0].run_id}/{MODEL_ARTIFACT}")
+    # (read from a download under tmp_path: mlflow.models.get_model_info leaves a folder in /tmp)
+    logged = mlflow.artifacts.download_artifacts(
+        artifact_uri=f"runs:/{results[0].run_id}/{MODEL_ARTIFACT}",
+        dst_path=str(tmp_path / "mlmodel"))
+    info = mlflow.models.Model.load(logged)
     inputs = {spec.name: spec.shape for spec in info.signature.inputs.inputs}
     assert inputs == {"occupancy": (-1, 16, 16, 16), "condition": (-1, 3)}
     # A registry version loads as exactly the file that run exported.
