@@ -150,10 +150,13 @@ def tiny_checkpoint(path, dataset, extra=None):
 def mlflow_run(tmp_path):
     from mlflow.tracking import MlflowClient
 
+    from defonet.tracking.studies import experiment_id_for
+
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri)
-    experiment_id = client.create_experiment(  # not MLflow's default, ./mlruns in the project
-        "bridge", artifact_location=(tmp_path / "mlartifacts").as_uri())
+    # Made as the product makes an experiment: artifacts beside the store (MLflow's default
+    # location would be ./mlruns in the project).
+    experiment_id = experiment_id_for(client, "bridge", uri)
     return uri, client, client.create_run(experiment_id).info.run_id
 
 
