@@ -45,13 +45,14 @@ stages:
       outs:
         - data/datasets/${key}
 
-  train:
-    foreach: ${experiments}
+  # Each scenario's autoencoder (beta = 1): the evaluation's baseline and the IcGAN's start.
+  train_autoencoder:
+    foreach: ${autoencoders}
     do:
       cmd: >-
         python src/train.py +experiment=${item.experiment} profile=${profile}
-        experiment_name=${key} loss=${item.loss} seed=${seed}
-        trainer.max_epochs=${item.max_epochs} ${item.overrides}
+        experiment_name=${key} loss=autoencoder seed=${seed}
+        trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
       deps:
         - src/train.py
         - src/defonet/data
@@ -72,6 +73,40 @@ stages:
       params:
         - profile
         - seed
+        - autoencoders.${key}
+      outs:
+        - models/${key}
+
+  # The IcGAN: an adversarial fine-tune of the scenario's autoencoder (init_from).
+  train:
+    foreach: ${experiments}
+    do:
+      cmd: >-
+        python src/train.py +experiment=${item.experiment} profile=${profile}
+        experiment_name=${key} loss=${item.loss} seed=${seed}
+        init_from=models/${item.init_from}/generator.pt
+        trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
+      deps:
+        - src/train.py
+        - src/defonet/data
+        - src/defonet/models
+        - src/defonet/geometry
+        - src/defonet/training.py
+        - src/defonet/tracking
+        - conf/train.yaml
+        - conf/data
+        - conf/model
+        - conf/loss
+        - conf/condition
+        - conf/optim
+        - conf/trainer
+        - conf/profile
+        - conf/experiment/${item.experiment}.yaml
+        - data/datasets/${item.experiment}
+        - models/${item.init_from}
+      params:
+        - profile
+        - seed
         - experiments.${key}
       outs:
         - models/${key}
@@ -81,7 +116,7 @@ stages:
     do:
       cmd: >-
         python src/evaluate.py +experiment=${key} profile=${profile}
-        ${item.overrides}
+        evaluate.training_report_dir=reports/training ${item.overrides}
       deps:
         - src/evaluate.py
         - src/defonet/evaluation
@@ -101,6 +136,11 @@ stages:
             cache: false
       metrics:
         - reports/eval/${key}/metrics.json:
+            cache: false
+        # Each model's identity and figures, committed: a rerun is checked against them.
+        - reports/training/${key}.json:
+            cache: false
+        - reports/training/${key}_ae.json:
             cache: false
 
   report:

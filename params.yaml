@@ -31,43 +31,47 @@ datasets:
 #     physnet: {source: tfrecord, path: /data/3d-physnet, overrides: ""}
 imports: {}
 
-# What `train` fits: the three paper experiments and, as a baseline, each one's autoencoder
-# alone (loss=autoencoder, i.e. beta = 1). `overrides` go to src/train.py.
+# What `train_autoencoder` fits first: each scenario's autoencoder alone (loss=autoencoder,
+# beta = 1), the evaluation's baseline and the IcGAN's starting point. `max_epochs` is the
+# budget: a fixed count, never a wall-clock cap, so a model is a function of its inputs.
+# `overrides` go to src/train.py.
+autoencoders:
+  bridge_ae:
+    experiment: bridge
+    max_epochs: 20
+    overrides: ""
+  foam_ae:
+    experiment: foam
+    max_epochs: 20
+    overrides: ""
+  generalisation_ae:
+    experiment: generalisation
+    max_epochs: 20
+    overrides: ""
+
+# What `train` fits: the three paper experiments' IcGANs, each an adversarial fine-tune of its
+# scenario's autoencoder (`init_from`, a DVC dependency; its first validation scores the
+# autoencoder unchanged, so the exported IcGAN is never worse on validation). From scratch
+# instead: `overrides: "init_from=null optim=fast"` (and more epochs).
 experiments:
   bridge:
     experiment: bridge
     loss: icgan
-    max_epochs: 30
-    overrides: ""
-  bridge_ae:
-    experiment: bridge
-    loss: autoencoder
-    max_epochs: 20
-    overrides: ""
+    init_from: bridge_ae
+    max_epochs: 8
+    overrides: "optim=finetune"
   foam:
     experiment: foam
     loss: icgan
-    max_epochs: 30
-    overrides: ""
-  foam_ae:
-    experiment: foam
-    loss: autoencoder
-    max_epochs: 20
-    overrides: ""
-  # The 2.5-minute cap gave this IcGAN 6 epochs (its critic doubles an epoch's cost), the
-  # plateau before the drop its autoencoder makes from epoch 7: its best was epoch 0 and its
-  # 90 % interval covered 84.8 % of the test split. 12 epochs, its autoencoder's count, in
-  # at most 6 minutes.
+    init_from: foam_ae
+    max_epochs: 8
+    overrides: "optim=finetune"
   generalisation:
     experiment: generalisation
     loss: icgan
-    max_epochs: 12
-    overrides: "trainer.max_time=00:00:06:00"
-  generalisation_ae:
-    experiment: generalisation
-    loss: autoencoder
-    max_epochs: 20
-    overrides: ""
+    init_from: generalisation_ae
+    max_epochs: 8
+    overrides: "optim=finetune"
 
 # What `evaluate` scores (each against its `_ae` baseline). `overrides` go to src/evaluate.py.
 evaluations:

@@ -24,3 +24,6 @@ evaluate:
   profile: ${oc.env:DEFONET_PROFILE,${profile_name}}
   # The training run's store (null with logger=none: then $MLFLOW_TRACKING_URI or sqlite:///mlflow.db).
   tracking_uri: ${logger.tracking_uri}
+  # Where each scored model's record goes (<dir>/<model folder>.json: weights digest, CPU,
+  # epochs, validation curve, test figures; the pipeline commits reports/training). null = none.
+  training_report_dir: null

@@ -24,6 +24,10 @@ seed: 0
 # null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included);
 # or a path to a Lightning .ckpt.
 ckpt_path: null
+# null = random initial weights; a path to a generator.pt (same model, grid and condition
+# encoding) = start from those weights, e.g. the scenario's autoencoder for the adversarial
+# fine-tune the pipeline trains (params.yaml). The first validation scores them unchanged.
+init_from: null
 # A fresh training (ckpt_path null) refuses a model_dir that already holds a generator.pt
 # unless this is true: a forgotten ckpt_path=last must not overwrite a trained model.
 overwrite: false

@@ -87,3 +87,19 @@ def test_two_deterministic_cpu_trainings_in_fresh_processes_agree_exactly(tmp_pa
                           weights_only=True)["state_dict"] for n in ("a", "b")]
     assert weights[0].keys() == weights[1].keys()
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    # The recorded identity: one digest for both, the CPU named, the steps counted (8 samples
+    # at the bridge experiment's batch size, 2 epochs).
+    digest = reports[0]["weights_sha256"]
+    assert len(digest) == 64 and digest == reports[1]["weights_sha256"]
+    assert reports[0]["cpu"] and reports[0]["steps"] > 0
+
+    # Another seed, the same everything else: other weights, another digest.
+    work = tmp_path / "c"
+    argv = [PYTHON, str(ROOT / "src" / "train.py"),
+            *process_train_overrides(dataset, work, "logger=none", "trainer.max_epochs=2",
+                                     "trainer.deterministic=true", "seed=8")]
+    proc = subprocess.run(argv, cwd=tmp_path, env=subprocess_env(), capture_output=True,
+                          text=True, timeout=400)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    other = json.loads((work / "model" / "train_metrics.json").read_text())
+    assert other["weights_sha256"] != digest

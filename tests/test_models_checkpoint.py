@@ -131,3 +131,40 @@ def test_input_of_the_wrong_size_is_refused(tmp_path):
 def test_save_is_atomic_no_temp_files_left(tmp_path):
     saved(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["generator.pt"]
+
+
+def test_weights_digest_ignores_pickling_paths_and_metadata(tmp_path):
+    from defonet.models.checkpoint import generator_weights_sha256, weights_sha256
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first, generator, _ = saved(tmp_path / "a")
+    second, _, _ = saved(tmp_path / "b")  # same seed, same tensors, another folder
+    digest = generator_weights_sha256(first)
+    assert digest == generator_weights_sha256(second) == weights_sha256(generator.state_dict())
+    # The same tensors in another key order and as a plain torch.save of another layout.
+    state = generator.state_dict()
+    shuffled = dict(reversed(list(state.items())))
+    torch.save({"weights": shuffled}, tmp_path / "plain.pt")
+    assert weights_sha256(torch.load(tmp_path / "plain.pt", weights_only=True)["weights"]) == digest
+    # Other metadata (the calibration, the epoch) in the file: the weights' digest stays.
+    raw = first.read_bytes()
+    payload = torch.load(first, weights_only=True)
+    payload["meta_json"] = payload["meta_json"].replace('"epoch": 3', '"epoch": 4')
+    torch.save(payload, first)
+    assert first.read_bytes() != raw and generator_weights_sha256(first) == digest
+
+
+def test_one_changed_weight_changes_the_digest(tmp_path):
+    from defonet.models.checkpoint import weights_sha256
+
+    _, generator, _ = saved(tmp_path)
+    state = {k: v.clone() for k, v in generator.state_dict().items()}
+    digest = weights_sha256(state)
+    name = sorted(state)[0]
+    state[name].view(-1)[0] = torch.nextafter(state[name].view(-1)[0], torch.tensor(1e9))
+    assert weights_sha256(state) != digest
+    # A tensor renamed, or of another dtype with equal values, is another network too.
+    renamed = {("x" + k if k == name else k): v for k, v in state.items()}
+    assert weights_sha256(renamed) != weights_sha256(state)
+    assert weights_sha256({**state, name: state[name].double()}) != weights_sha256(state)

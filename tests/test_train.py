@@ -328,3 +328,67 @@ def test_a_resume_refuses_other_data_another_model_or_a_cut_checkpoint(dataset, 
     with pytest.raises(UserError, match="not a readable checkpoint"):
         train(tiny_cfg(dataset, tmp_path, "logger=none", "trainer.max_epochs=2", "ckpt_path=last"))
     assert (model_dir / "generator.pt").read_bytes() == exported  # nothing was overwritten
+
+
+@pytest.fixture(scope="module")
+def autoencoder(dataset, tmp_path_factory):
+    """A tiny autoencoder (beta = 1), trained once for the fine-tune tests."""
+    work = tmp_path_factory.mktemp("autoencoder")
+    train(tiny_cfg(dataset, work, "loss=autoencoder", "trainer.max_epochs=3",
+                   "image_every_n_epochs=0", "logger=none"))
+    return work / "model" / "generator.pt"
+
+
+def test_a_fine_tune_from_the_autoencoder_starts_at_its_validation_and_cannot_end_worse(
+        dataset, autoencoder, tmp_path):
+    from defonet.models.checkpoint import generator_weights_sha256
+
+    recorded = json.loads((autoencoder.parent / "train_metrics.json").read_text())
+    cfg = tiny_cfg(dataset, tmp_path, f"init_from={autoencoder}", "trainer.max_epochs=2",
+                   "image_every_n_epochs=0", "logger=none", "optim=finetune")
+    train(cfg)
+    report = json.loads((tmp_path / "model" / "train_metrics.json").read_text())
+    initial, *epochs = report["history"]
+    assert initial["epoch"] == -1 and [e["epoch"] for e in epochs] == [0, 1]
+    # Epoch 0 (before any step) scores the autoencoder's exported weights as they are.
+    monitor = "val/deflection_error_vox"
+    assert initial[monitor] == pytest.approx(recorded["best_value"], rel=1e-6)
+    # The export is the best of the initialisation and the fine-tuned epochs.
+    assert report["best_value"] <= initial[monitor]
+    assert report["best_value"] == min(h[monitor] for h in report["history"])
+    if report["best_epoch"] == -1:
+        assert generator_weights_sha256(tmp_path / "model" / "generator.pt") == \
+            generator_weights_sha256(autoencoder)
+
+
+def _on_another_grid(checkpoint, out):
+    """The same weights, recorded as trained on a grid of another pitch."""
+    payload = torch.load(checkpoint, weights_only=True)
+    meta = json.loads(payload["meta_json"])
+    meta["grid"]["pitch_m"] *= 2
+    payload["meta_json"] = json.dumps(meta)
+    torch.save(payload, out)
+    return out
+
+
+@pytest.mark.parametrize("override, named", [
+    ("model.generator.channels=[4,8]", "model.generator"),
+    ("condition=binary", "condition encoding"),
+    ("", "grid"),
+])
+def test_init_from_another_model_grid_or_encoding_is_refused_in_one_line(
+        dataset, autoencoder, tmp_path, override, named):
+    start = autoencoder if override else _on_another_grid(autoencoder, tmp_path / "other.pt")
+    cfg = tiny_cfg(dataset, tmp_path, f"init_from={start}", "logger=none",
+                   *([override] if override else []))
+    with pytest.raises(UserError) as info:
+        train(cfg)
+    message = str(info.value)
+    assert "init_from=" in message and named in message and "\n" not in message
+    assert not (tmp_path / "model" / "generator.pt").exists()
+
+
+def test_init_from_a_missing_file_is_refused(dataset, tmp_path):
+    cfg = tiny_cfg(dataset, tmp_path, f"init_from={tmp_path / 'nothing.pt'}", "logger=none")
+    with pytest.raises(UserError, match="init_from=.*no generator.pt"):
+        train(cfg)

@@ -1,11 +1,8 @@
 # @package _global_
 # Paper scenario: bridge. python src/train.py +experiment=bridge
 # CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a
-# 2.5-minute wall-clock cap per training (3.5 for foam, the scenario the route depends on), so
-# `make repro` (six trainings) fits 30 minutes on 2 cores. With 5-minute caps (a 41-minute repro,
-# commit 5ac2dc2, before the lazy gradient penalty) this scenario's figures were better: see the
-# README's CPU results. The cap usually ends the run before max_epochs, and a capped run is not
-# bit-reproducible (its log says so).
+# fixed number of epochs (the pipeline's are in params.yaml), so a training's result depends on
+# its inputs only, never on how fast the CPU was.
 defaults:
   - override /optim: fast
 
@@ -15,4 +12,3 @@ data:
   path: data/datasets/bridge
 trainer:
   max_epochs: 12
-  max_time: "00:00:02:30"

@@ -1,10 +1,9 @@
 # @package _global_
 # Paper scenario: foam. python src/train.py +experiment=foam
 # CPU budget (docs/architecture.md): slim model (profile=cpu), the fast optimiser schedule and a
-# 3.5-minute wall-clock cap (2.5 for the other scenarios: the route depends on this one). The
-# foam IcGAN's validation error breaks through only after 5–7 epochs of ~20 s on a 2-core Xeon
-# without AMX (it learns the dent before the far field); the cap leaves it ~4 epochs after that. The cap usually ends the run before
-# max_epochs, and a capped run is not bit-reproducible (its log says so).
+# fixed number of epochs (the pipeline's are in params.yaml), so a training's result depends on
+# its inputs only. Trained from scratch, the foam IcGAN's validation error breaks through only
+# after 5–7 epochs (it learns the dent before the far field).
 defaults:
   - override /optim: fast
 
@@ -19,4 +18,3 @@ loss:
   tsdf_change_weight: 200
 trainer:
   max_epochs: 12
-  max_time: "00:00:03:30"

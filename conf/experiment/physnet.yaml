@@ -8,7 +8,7 @@
 # train file (seeded at import); the test file is never seen in training.
 # The files hold binary occupancy only, so the task is shape: the occupancy head alone (a TSDF
 # derived from binary voxels has its surface on voxel faces), the exported generator picked by
-# val/iou, the fast optimiser schedule and a 25-minute cap. Measured on 2 CPU cores with
+# val/iou, the fast optimiser schedule and 40 epochs. Measured on 2 CPU cores with
 # `profile=cpu` (batch 2, decoder conditioning): slim model test IoU 0.970 (no deformation
 # 0.762; best val 0.964 at epoch 31 of 33); compact (`model=compact`) 0.959 (23 epochs); a
 # 10-minute cap stopped compact at 0.920, still rising; the first run (TSDF head, paper
@@ -31,4 +31,3 @@ monitor:
   mode: max
 trainer:
   max_epochs: 40
-  max_time: "00:00:25:00"

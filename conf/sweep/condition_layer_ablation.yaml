@@ -13,9 +13,10 @@ n_trials: null                        # null: the whole grid (layers × seeds)
 pruner:
   kind: none
 test_metrics: true                    # evaluate each trial's generator.pt on the test split
-# The CPU profile, 2.5 minutes per training: 15 trainings in ~45 min on 2 cores. On a GPU:
+# The CPU profile at the experiment's fixed epoch budget (never a wall-clock cap: equal steps for
+# every layer). On a GPU:
 #   python src/sweep.py sweep=condition_layer_ablation 'sweep.train_overrides=[profile=gpu]'
-train_overrides: ["profile=cpu", "trainer.max_time=00:00:02:30"]
+train_overrides: ["profile=cpu", "trainer.max_epochs=12", "trainer.max_time=null"]
 params:
   condition_layer:
     type: categorical

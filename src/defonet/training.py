@@ -6,7 +6,8 @@ before any work starts, fits the condition encoder on the training split, trains
 
 ```
 generator.pt          best generator (weights_only-safe, see models.checkpoint), atomic
-train_metrics.json    best and last epoch metrics, throughput, atomic
+train_metrics.json    best and last epoch metrics, the validation curve, throughput, and the
+                      trained model's identity: weights_sha256, cpu, steps (atomic)
 train_config.yaml     the resolved config
 mlflow_run_id         the MLflow run, continued when resuming
 lightning/best.ckpt   Lightning checkpoints; lightning/last.ckpt resumes with `ckpt_path=last`
@@ -28,6 +29,7 @@ import lightning as L
 import torch
 from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.trainer.states import TrainerFn
 from omegaconf import DictConfig, OmegaConf
 
 from defonet import outputs
@@ -35,7 +37,12 @@ from defonet.config import flatten, require
 from defonet.data.conditions import KINDS
 from defonet.data.datamodule import DefoDataModule
 from defonet.errors import ConfigError, UserError, one_line
-from defonet.models.checkpoint import atomic_torch_save, save_generator
+from defonet.models.checkpoint import (
+    atomic_torch_save,
+    generator_weights_sha256,
+    load_generator,
+    save_generator,
+)
 from defonet.models.critic import CriticSpec
 from defonet.models.distill import DistillSpec, load_teacher
 from defonet.models.generator import GeneratorSpec
@@ -55,6 +62,8 @@ RUN_ID_FILE = "mlflow_run_id"
 IDENTITY_FILE = "run_identity.json"
 IDENTITY_GROUPS = ("model", "loss", "condition", "distill")
 MONITOR_MODES = ("min", "max")
+#: The `epoch` of the validation that scores the initial weights (`init_from`) before training.
+INITIAL_EPOCH = -1
 
 
 @dataclass
@@ -280,12 +289,17 @@ class GeneratorExport(Callback):
         if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
             return
         metrics = _floats(trainer.callback_metrics)
+        # train/* here still hold the previous epoch's aggregates: keep val/* only.
+        val_only = {k: v for k, v in metrics.items() if k.startswith("val/")}
+        initial = trainer.state.fn == TrainerFn.VALIDATING  # the initial weights, before fit
+        epoch = INITIAL_EPOCH if initial else trainer.current_epoch
+        if initial:
+            self.history = [h for h in self.history if h["epoch"] != epoch]
+            self.history.insert(0, {"epoch": epoch, **val_only})
         value = metrics[self.monitor]
         if value is not None and math.isfinite(value) and (not math.isfinite(self.best)
                                   or self.sign * value < self.sign * self.best):
-            # train/* here still hold the previous epoch's aggregates: keep val/* only.
-            val_only = {k: v for k, v in metrics.items() if k.startswith("val/")}
-            self.best, self.best_epoch, self.best_metrics = value, trainer.current_epoch, val_only
+            self.best, self.best_epoch, self.best_metrics = value, epoch, val_only
             if trainer.is_global_zero:
                 self._save_generator(pl_module)
 
@@ -366,7 +380,8 @@ class PredictionImages(Callback):
         self.datamodule = datamodule
 
     def on_validation_epoch_end(self, trainer, pl_module) -> None:
-        if not self.every or trainer.sanity_checking or not trainer.is_global_zero:
+        if not self.every or trainer.sanity_checking or not trainer.is_global_zero \
+                or trainer.state.fn != TrainerFn.FITTING:
             return
         epoch = trainer.current_epoch
         last = epoch + 1 >= (trainer.max_epochs or 0)
@@ -453,6 +468,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     if "distill" in cfg:
         spec = _distill_spec(cfg)
         module.distil_from(load_teacher(spec, datamodule.grid, datamodule.encoder), spec.weight)
+    initialised = resume is None and _initialise_from(cfg, module, model_cfg, datamodule)
 
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)
@@ -490,6 +506,11 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
         _atomic_write_text(model_dir / CONFIG_FILE,
                            redact_credentials(OmegaConf.to_yaml(cfg, resolve=True)))
 
+    if initialised:
+        # Score the initial weights first: the exported generator is then the best of the
+        # initialisation and every fine-tuned epoch, so a fine-tune cannot end worse on
+        # validation than the model it started from.
+        trainer.validate(module, datamodule=datamodule, verbose=False)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
 
     metrics = _floats(trainer.callback_metrics)
@@ -501,6 +522,11 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
             metrics["calibration/quantile"] = margin
             if logger is not None and math.isfinite(margin):
                 logger.log_metrics({"calibration/quantile": margin})
+    if trainer.is_global_zero and (model_dir / GENERATOR_FILE).is_file():
+        identity = _record_identity(model_dir, _training_batches(trainer))
+        metrics["weights_sha256"] = identity["weights_sha256"]
+        if logger is not None:
+            logger.experiment.set_tag(run_id, "weights_sha256", identity["weights_sha256"])
     if logger is not None and trainer.is_global_zero:
         _log_artifacts(logger, model_dir)
         if cfg.logger.register_model and (model_dir / GENERATOR_FILE).is_file():
@@ -514,6 +540,55 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
                   file=sys.stderr, flush=True)
     return TrainResult(monitor_value=float(export.best), checkpoint_path=model_dir / GENERATOR_FILE,
                        run_id=run_id, metrics=metrics)
+
+
+def _initialise_from(cfg: DictConfig, module: IcGAN, model_cfg: dict,
+                     datamodule: DefoDataModule) -> bool:
+    """`init_from`: start from a trained generator.pt (the scenario's autoencoder, for the
+    adversarial fine-tune). It must be this network on this grid with this condition encoding;
+    anything else is refused in one line. False when `init_from` is null (from scratch)."""
+    value = cfg.get("init_from")
+    if value in (None, "", "null"):
+        return False
+    path = Path(str(value))
+    if not path.is_file():
+        raise UserError(f"init_from={value}: no generator.pt there to start from")
+    try:
+        loaded = load_generator(path, expect_grid=datamodule.grid)
+    except UserError as exc:
+        raise UserError(f"init_from={value}: {exc}") from None
+    for key in ("name", "resolution", "generator"):
+        if loaded.model_cfg.get(key) != model_cfg.get(key):
+            raise UserError(f"init_from={value}: its model.{key} differs from this training's "
+                            f"({loaded.model_cfg.get(key)!r} against {model_cfg.get(key)!r})")
+    if loaded.encoder.to_dict() != datamodule.encoder.to_dict():
+        raise UserError(f"init_from={value}: its condition encoding differs from this "
+                        f"training's ({loaded.encoder.kind} on its own fitted ranges against "
+                        f"{datamodule.encoder.kind} on {cfg.data.path})")
+    module.start_from(loaded.generator.state_dict())
+    print(f"{cfg.experiment_name}: starting from {path} (epoch 0 scores it as it is)",
+          file=sys.stderr, flush=True)
+    return True
+
+
+def _training_batches(trainer: L.Trainer) -> int:
+    """Training batches run (each one generator update), resumed epochs included."""
+    return int(trainer.fit_loop.epoch_loop.batch_progress.total.completed)
+
+
+def _record_identity(model_dir: Path, steps: int) -> dict:
+    """Add the trained model's identity to train_metrics.json: the digest of the exported
+    weights (independent of pickling and paths), the CPU that trained them and the optimiser
+    steps taken. Same inputs, same CPU model: same digest."""
+    from defonet.hardware import describe_cpu
+
+    path = model_dir / METRICS_FILE
+    report = json.loads(path.read_text()) if path.is_file() else {}
+    identity = {"weights_sha256": generator_weights_sha256(model_dir / GENERATOR_FILE),
+                "cpu": describe_cpu(), "torch": torch.__version__, "steps": steps}
+    report.update(identity)
+    _atomic_write_text(path, json.dumps(report, indent=1, sort_keys=True) + "\n")
+    return identity
 
 
 def _calibrate(cfg: DictConfig, path: Path, datamodule: DefoDataModule) -> float | None:

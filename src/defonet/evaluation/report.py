@@ -31,6 +31,7 @@ from defonet.evaluation.scoring import (
     method_summaries,
 )
 from defonet.evaluation.settings import EvaluationSpec
+from defonet.evaluation.training_record import training_record, write_training_records
 from defonet.tracking import DEFAULT_TRACKING_URI
 
 
@@ -127,6 +128,11 @@ def evaluate_experiment(cfg) -> dict:
     history = plots.read_training_history(model_dir) or mlflow_history(run_id, tracking_uri)
     write_report_folder(out_dir, metrics_json, result, dataset.grid, history,
                         _config_yaml(cfg))
+    if spec.training_report_dir:
+        checkpoints = {"gan": checkpoint, "autoencoder": ae_checkpoint}
+        write_training_records(Path(spec.training_report_dir), [
+            training_record(checkpoints[name].parent, dataset.hash, summaries.get(name, {}),
+                            metrics_json["intervals"].get(name)) for name in loaded])
     metrics_json["mlflow"] = log_to_mlflow(out_dir, metrics_json, run_id, tracking_uri)
     return json_safe(metrics_json)
 

@@ -30,6 +30,8 @@ class EvaluationSpec(FromConfig):
     profile: str | None
     #: None = $MLFLOW_TRACKING_URI, else the embedded default store (defonet.tracking)
     tracking_uri: str | None
+    #: a folder for each scored model's record (`evaluation.training_record`); None = none
+    training_report_dir: str | None
 
     def __post_init__(self) -> None:
         require(self.clearance_m is None or self.clearance_m > 0,

@@ -8,6 +8,7 @@ prediction encodes its condition and reads its output exactly as training did.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from collections.abc import Sequence
@@ -96,6 +97,24 @@ def save_generator(
     state = {k: v.detach().cpu().clone() for k, v in generator.state_dict().items()}
     atomic_torch_save({"meta_json": json.dumps(meta, allow_nan=True), "state_dict": state}, path)
     return path
+
+
+def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
+    """One digest of a network's weights, independent of how or where they were saved: the
+    tensors in sorted name order, each as name, dtype, shape and its raw bytes (the machine's
+    byte order: little-endian on every platform torch ships for). Two trainings that end in the same weights give the same digest; pickling,
+    file paths and the checkpoint's metadata play no part."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def generator_weights_sha256(path: str | Path) -> str:
+    """`weights_sha256` of the generator stored in a `generator.pt`."""
+    return weights_sha256(_read(Path(path))["state_dict"])
 
 
 @dataclass

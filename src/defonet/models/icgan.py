@@ -74,6 +74,14 @@ class IcGAN(L.LightningModule):
         # resumed run penalises on the same updates as an uninterrupted one.
         self.register_buffer("critic_updates", torch.zeros((), dtype=torch.long))
 
+    def start_from(self, generator_state: Mapping[str, torch.Tensor]) -> None:
+        """Begin from trained generator weights (an autoencoder's exported generator): the
+        generator and its average both, so the first validation scores exactly those weights
+        and the adversarial fine-tune starts where the autoencoder ended."""
+        self.generator.load_state_dict(generator_state, strict=True)
+        if self.generator_ema is not None:
+            self.generator_ema.load_state_dict(generator_state, strict=True)
+
     # -- helpers --------------------------------------------------------------------------
     @property
     def output_kind(self) -> str:
