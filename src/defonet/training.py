@@ -317,6 +317,7 @@ class GeneratorExport(Callback):
     def _write_metrics(self, epoch: int, metrics: dict) -> None:
         report = {
             "monitor": self.monitor,
+            "monitor_mode": "min" if self.sign > 0 else "max",
             "best_value": self.best if math.isfinite(self.best) else None,
             "best_epoch": self.best_epoch,
             "epochs_run": epoch + 1,

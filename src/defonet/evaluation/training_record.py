@@ -36,6 +36,25 @@ def validation_curve(train_metrics: Mapping) -> list[dict]:
             if monitor in entry]
 
 
+#: The plateau rule: the best validation in the last quarter of the epochs is within 5 % (or
+#: 0.02 voxel) of the overall best, so the exported model is a plateau, not a lucky epoch.
+PLATEAU_RELATIVE = 0.05
+PLATEAU_ABSOLUTE = 0.02
+
+
+def on_plateau(curve: list[dict], mode: str = "min") -> bool | None:
+    """The plateau rule over a validation curve (the initial weights' entry counts for the
+    overall best, not as a trained epoch); None without trained epochs."""
+    trained = [e["value"] for e in curve if e["epoch"] >= 0 and e["value"] is not None]
+    every = [e["value"] for e in curve if e["value"] is not None]
+    if not trained:
+        return None
+    tail = trained[-max(1, round(len(trained) / 4)):]
+    best, best_tail = (min(every), min(tail)) if mode == "min" else (max(every), max(tail))
+    gap = abs(best_tail - best)
+    return bool(gap <= max(PLATEAU_ABSOLUTE, PLATEAU_RELATIVE * abs(best)))
+
+
 def training_record(model_dir: Path, dataset_hash: str, test: Mapping,
                     interval: Mapping | None) -> dict:
     """The record of the model in `model_dir` (its train_metrics.json) with its test figures."""
@@ -47,6 +66,7 @@ def training_record(model_dir: Path, dataset_hash: str, test: Mapping,
     record = {"model": Path(model_dir).name, "dataset_hash": dataset_hash,
               **{key: trained.get(key) for key in TRAINING_KEYS},
               "validation_curve": validation_curve(trained),
+              "plateau": on_plateau(validation_curve(trained), trained.get("monitor_mode", "min")),
               "test": {key: test[key] for key in TEST_KEYS if key in test}}
     if interval and interval.get("calibrated"):
         record["test"]["interval"] = {key: interval[key] for key in INTERVAL_KEYS
