@@ -48,14 +48,15 @@ def _tiny_params(physnet_path: Path) -> dict:
     assert params["imports"] == {}, "the default pipeline imports nothing"
     params["imports"] = {"physnet": {"source": "tfrecord", "path": str(physnet_path),
                                      "overrides": "source.resolution=16"}}
+    params["autoencoders"]["physnet_ae"] = {"experiment": "physnet", "max_epochs": 2,
+                                            "overrides": ""}
     params["experiments"]["physnet"] = {"experiment": "physnet", "loss": "icgan",
-                                        "max_epochs": 2, "overrides": ""}
-    params["experiments"]["physnet_ae"] = {"experiment": "physnet", "loss": "autoencoder",
-                                           "max_epochs": 2, "overrides": ""}
+                                        "init_from": "physnet_ae", "max_epochs": 2,
+                                        "overrides": ""}
     params["evaluations"]["physnet"] = {"overrides": ""}
-    for entry in params["experiments"].values():
+    for entry in [*params["autoencoders"].values(), *params["experiments"].values()]:
         entry["max_epochs"] = 1
-        entry["overrides"] = TINY_TRAIN
+        entry["overrides"] = f"{entry['overrides']} {TINY_TRAIN}".strip()
     for entry in params["evaluations"].values():
         entry["overrides"] = TINY_EVALUATE
     return params
@@ -173,4 +174,20 @@ def test_a_training_parameter_invalidates_only_downstream_stages(pipeline):
         params_path.write_text(original)
     assert "train@bridge" in stale
     assert not any(name.startswith("simulate@") for name in stale), stale
-    assert "train@foam" not in stale and "train@bridge_ae" not in stale
+    assert "train@foam" not in stale and "train_autoencoder@bridge_ae" not in stale
+
+
+@pytest.mark.e2e
+def test_each_icgan_starts_from_its_autoencoder_and_every_model_has_its_record(pipeline):
+    for name in ("bridge", "foam", "generalisation", "physnet"):
+        report = json.loads((pipeline / "models" / name / "train_metrics.json").read_text())
+        assert report["history"][0]["epoch"] == -1  # the autoencoder's weights, scored first
+        autoencoder = json.loads((pipeline / "models" / f"{name}_ae" / "train_metrics.json")
+                                 .read_text())
+        monitor = report["monitor"]
+        assert report["history"][0][monitor] == pytest.approx(autoencoder["best_value"])
+        for model in (name, f"{name}_ae"):
+            record = json.loads((pipeline / "reports/training" / f"{model}.json").read_text())
+            trained = json.loads((pipeline / "models" / model / "train_metrics.json").read_text())
+            assert record["weights_sha256"] == trained["weights_sha256"]
+            assert record["cpu"] and record["test"] and record["validation_curve"]
