@@ -104,11 +104,17 @@ stages:
             cache: false
 
   report:
-    cmd: python src/report.py --out reports/summary.md --profile ${profile}
+    # README.md's results table is rewritten from reports/results.json by this stage, but is
+    # not an output: DVC deletes an output before its stage runs and would mark the stage
+    # changed at every hand edit of the README. tests/test_docs.py checks the two agree.
+    cmd: >-
+      python src/report.py --out reports/summary.md --profile ${profile}
+      --results reports/results.json --readme README.md
     deps:
       - src/report.py
       - src/defonet/evaluation/report.py
       - src/defonet/evaluation/markdown.py
+      - src/defonet/evaluation/results.py
       - reports/eval/bridge/metrics.json
       - reports/eval/foam/metrics.json
       - reports/eval/generalisation/metrics.json
@@ -116,6 +122,8 @@ stages:
       - profile
     outs:
       - reports/summary.md:
+          cache: false
+      - reports/results.json:
           cache: false
 
 plots:

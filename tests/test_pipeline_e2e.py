@@ -74,6 +74,7 @@ def pipeline(tmp_path_factory) -> Path:
         shutil.copytree(REPO / name, root / name,
                         ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     shutil.copy(REPO / "dvc.yaml", root / "dvc.yaml")
+    shutil.copy(REPO / "README.md", root / "README.md")  # the report stage rewrites its table
     physnet = write_physnet_dir(root / "raw" / "physnet")
     (root / "params.yaml").write_text(yaml.safe_dump(_tiny_params(physnet), sort_keys=False))
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}",
@@ -94,6 +95,13 @@ def test_every_stage_produces_its_outputs(pipeline):
         assert (pipeline / "models" / f"{name}_ae" / "generator.pt").is_file()
         assert (pipeline / "reports/eval" / name / "plots/profiles.csv").is_file()
     assert "Table I" in (pipeline / "reports/summary.md").read_text()
+    # The README's results table is rendered from this run's digest, the paper beside ours.
+    from defonet.evaluation.results import read_results, results_markdown
+
+    digest = read_results(pipeline / "reports/results.json")
+    assert {row["scenario"].split()[0] for row in digest["rows"]} == {
+        "bridge", "foam", "generalisation"}
+    assert results_markdown(digest) in (pipeline / "README.md").read_text()
 
 
 @pytest.mark.e2e

@@ -221,11 +221,25 @@ def environment_info() -> dict:
 
 def write_summary(eval_root: str | Path = "reports/eval",
                   out_path: str | Path = "reports/summary.md",
-                  profile: str | None = None) -> Path:
-    """Join every reports/eval/*/metrics.json into one markdown summary (atomic write)."""
+                  profile: str | None = None, results_path: str | Path | None = None,
+                  readme: str | Path | None = None) -> Path:
+    """Join every reports/eval/*/metrics.json into one markdown summary (atomic write); with
+    `results_path`, also the headline digest (reports/results.json) and, with `readme`, its
+    table in that README's results block."""
     experiments = load_experiment_metrics(Path(eval_root))
     recorded = next((m["environment"] for m in experiments.values() if m.get("environment")), None)
-    text = summary_markdown(experiments, recorded or environment_info(), profile)
+    environment = recorded or environment_info()
+    text = summary_markdown(experiments, environment, profile)
     out_path = Path(out_path)
     outputs.write_bytes_atomic(out_path, text.encode())
+    if results_path is not None:
+        from defonet.evaluation.results import results_digest, write_results
+        from defonet.tracking import git_commit
+
+        commit = git_commit()
+        write_results(results_digest(experiments, environment, profile,
+                                     commit[:7] if commit else None), results_path, readme)
+    elif readme is not None:
+        raise ConfigError("a README block is written from the results digest: give "
+                          "results_path too")
     return out_path
