@@ -1,7 +1,7 @@
 """Run every benchmark in turn (`make bench`); each prints its table and writes its report.
 
-Benchmarks are never timed tests: shared machines make timings flaky, so figures go into the
-README and reports/ from a run on a quiet machine.
+Benchmarks are never timed tests: shared machines make timings flaky, so figures go into
+reports/ from a run on a quiet machine, and docs/benchmarks.md is regenerated from them last.
 """
 
 from __future__ import annotations
@@ -20,6 +20,10 @@ def main() -> int:
         print(f"== {name}", flush=True)
         if subprocess.run([sys.executable, str(HERE / name)]).returncode != 0:
             failed.append(name)
+    # The page is rendered from whatever JSON the runs left, a failed one's previous JSON too.
+    print("== docs_page.py", flush=True)
+    if subprocess.run([sys.executable, str(HERE / "docs_page.py")]).returncode != 0:
+        failed.append("docs_page.py")
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0
