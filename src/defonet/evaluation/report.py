@@ -241,5 +241,5 @@ def write_summary(eval_root: str | Path = "reports/eval",
                                      commit[:7] if commit else None), results_path, readme)
     elif readme is not None:
         raise ConfigError("a README block is written from the results digest: give "
-                          "results_path too")
+                          "--results (results_path) too")
     return out_path

@@ -153,14 +153,16 @@ def replace_block(text: str, block: str, where: str = "README.md") -> str:
 def write_results(digest: dict, json_path: str | Path, readme: str | Path | None = None) -> Path:
     """Write `reports/results.json` and, given a README, its generated block (atomic writes)."""
     json_path = Path(json_path)
-    outputs.write_bytes_atomic(json_path, (json.dumps(digest, indent=1, ensure_ascii=False,
-                                                      allow_nan=False) + "\n").encode())
-    if readme is not None:
+    text = None
+    if readme is not None:  # checked first: a README without its block writes nothing
         readme = Path(readme)
         if not readme.is_file():
             raise DataError(f"README to update not found: {readme}")
         text = replace_block(readme.read_text(encoding="utf-8"), results_markdown(digest),
                              str(readme))
+    outputs.write_bytes_atomic(json_path, (json.dumps(digest, indent=1, ensure_ascii=False,
+                                                      allow_nan=False) + "\n").encode())
+    if text is not None:
         outputs.write_bytes_atomic(readme, text.encode("utf-8"))
     return json_path
 
