@@ -610,11 +610,11 @@ def interleaved_variants(batch1, batch16, args, notes: list[str]) -> list[dict]:
         (f"slim {STATIC_INT8}", int8_runner(fresh(slim_spec), batch1, args.threads, notes),
          "slim", True),
         # a model-side lever: a 2×2×2 head kernel does 8× fewer FLOPs at the 64³ level (a
-        # retrained model: model.generator.head_kernel=2; its accuracy is in the README)
+        # retrained model: model.generator.head_kernel=2; trained, it was less accurate than 4³)
         ("slim, head kernel 2 (fewer FLOPs at 64³)",
          torch_runner(fresh(dict(slim_spec, head_kernel=2))), None, True),
         # and half the widths at 64³ and 32³ (sweep=width_ablation: its accuracy over 5
-        # seeds is in the README and reports/ablation_width.md)
+        # seeds is in reports/ablation_width.md)
         ("slim, first levels 4/8 channels (narrower at 64³/32³)",
          torch_runner(fresh(dict(slim_spec, channels=[4, 8, 32, 64]))), None, True),
     ]

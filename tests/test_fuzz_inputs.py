@@ -10,7 +10,7 @@ traceback a user would have seen. Nothing but the scratch copy may change.
 
 Profiles: `make test` runs a fast one (`DEFONET_FUZZ` unset: 25 inputs per target); `make
 fuzz` the long one (`DEFONET_FUZZ=long`: 1,000 per target). The counts a run tried are printed
-at the end of the session (`-s`) and the long run's are in the README.
+at the end of the pytest run (`-s`).
 """
 
 from __future__ import annotations
