@@ -34,7 +34,11 @@ from defonet.physics import beam  # noqa: E402
 from defonet.physics.fem import solve, solve_wheel_path  # noqa: E402
 from defonet.physics.indentation import layered_centre_sink_m  # noqa: E402
 from defonet.physics.loads import robot_weight_n, wheel_force_n  # noqa: E402
-from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene  # noqa: E402
+from defonet.physics.scenes import (  # noqa: E402
+    BridgeScene,
+    PressurePatchFoamScene,
+    WheelOnFoamScene,
+)
 
 
 def timed(fn, reps: int):
@@ -138,7 +142,8 @@ def foam_accuracy() -> list[dict]:
     for wheel in ("castor", "side"):
         for payload in (0.0, 5.0):
             force = wheel_force_n(wheel, payload)
-            scene = FoamScene(0.4, 0.4, 0.08, "pu_foam_soft", force, 0.2, wheel=wheel)
+            scene = PressurePatchFoamScene(0.4, 0.4, 0.08, "pu_foam_soft", force, 0.2,
+                                           wheel=wheel)
             solution = solve(scene)
             estimate = layered_centre_sink_m(force, scene.load_patch_m, 0.08,
                                              scene.material.youngs_modulus_pa,

@@ -203,7 +203,7 @@ def bench_fem(reps: int) -> dict:
     and the linear foam patch; the wheel in hyperfoam has none: each solve is a load path)."""
     from defonet.physics.fem import solve
     from defonet.physics.loads import robot_weight_n, wheel_force_n
-    from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene
+    from defonet.physics.scenes import BridgeScene, PressurePatchFoamScene, WheelOnFoamScene
 
     cases = {  # name: (scene for rep k, whether later solves reuse a factorisation)
         "bridge 0.6 m plywood, 5 kg at 0.3 m": (lambda k: BridgeScene(
@@ -214,9 +214,10 @@ def bench_fem(reps: int) -> dict:
             lambda k: WheelOnFoamScene(0.4, 0.4, 0.08, "pu_foam_soft", "castor",
                                        wheel_force_n("castor", 5.0) * (1 + 0.01 * k), 0.2),
             False),
-        "foam 5 cm, castor 5 kg, linear patch model (superseded)": (lambda k: FoamScene(
-            0.3, 0.3, 0.05, "pu_foam_soft", wheel_force_n("castor", 5.0) * (1 + 0.01 * k),
-            0.15, wheel="castor"), True),
+        "foam 5 cm, castor 5 kg, small-strain pressure patch (no dataset's)": (
+            lambda k: PressurePatchFoamScene(
+                0.3, 0.3, 0.05, "pu_foam_soft", wheel_force_n("castor", 5.0) * (1 + 0.01 * k),
+                0.15, wheel="castor"), True),
     }
     out = {}
     for name, (scene_for, cached) in cases.items():

@@ -1,4 +1,7 @@
-"""The foam FEM against Steinbrenner's layered Boussinesq estimate, and the paper's outcome."""
+"""The small-strain pressure-patch foam model (`scenes.PressurePatchFoamScene`, no dataset's
+physics: the linear reference) against Steinbrenner's layered Boussinesq estimate, and the
+paper's outcome. The foam dataset's rigid wheel on hyperfoam is checked in
+test_physics_contact.py."""
 
 from __future__ import annotations
 
@@ -7,14 +10,15 @@ import pytest
 from defonet.physics.fem import solve
 from defonet.physics.indentation import layered_centre_sink_m
 from defonet.physics.loads import TURTLEBOT2_CLEARANCE_M, wheel_force_n
-from defonet.physics.scenes import FoamScene
+from defonet.physics.scenes import PressurePatchFoamScene
 
 BLOCK_M = (0.4, 0.4, 0.08)  # conf/dataset/foam.yaml
 UNIT_FORCE_N = 20.0
 
 
 def foam(wheel, force_n, material="pu_foam_soft", position_m=0.2, **mesh):
-    return FoamScene(*BLOCK_M, material, force_n, position_m, wheel=wheel, **mesh)
+    return PressurePatchFoamScene(*BLOCK_M, material, force_n, position_m, wheel=wheel,
+                                  **mesh)
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from defonet.physics.loads import (
     wheel_force_n,
 )
 from defonet.physics.materials import MATERIALS, Material, get_material
-from defonet.physics.scenes import BridgeScene, FoamScene
+from defonet.physics.scenes import BridgeScene, PressurePatchFoamScene
 
 
 def test_registry_has_the_papers_materials_with_sources():
@@ -61,9 +62,9 @@ def test_bad_bridge_values_name_the_field(field, kwargs):
 
 def test_bad_foam_values_name_the_field():
     with pytest.raises(ConfigError, match="wheel"):
-        FoamScene(0.4, 0.4, 0.08, "pu_foam_soft", 10.0, 0.2, wheel="track")
+        PressurePatchFoamScene(0.4, 0.4, 0.08, "pu_foam_soft", 10.0, 0.2, wheel="track")
     with pytest.raises(ConfigError, match="material"):
-        FoamScene(0.4, 0.4, 0.08, "jelly", 10.0, 0.2)
+        PressurePatchFoamScene(0.4, 0.4, 0.08, "jelly", 10.0, 0.2)
 
 
 def test_robot_forces():
@@ -115,3 +116,26 @@ def test_paper_bridge_outcome_only_loaded_plywood_exceeds_clearance():
     aluminium = solve(BridgeScene(0.6, 0.3, 0.005, "aluminium", robot_weight_n(5.0), 0.3))
     assert 0.001 < aluminium.max_deflection_m < 0.004  # "~2 mm"
     assert math.isfinite(aluminium.seconds) and aluminium.n_unknowns > 1000
+
+
+def test_the_public_foam_scene_is_the_one_the_foam_dataset_simulates():
+    """`defonet.physics` exports the scene conf/dataset/foam.yaml plans (a rigid wheel on
+    finite-strain foam), and a reach for the old public name points to it, not to the
+    small-strain pressure-patch model."""
+    import yaml
+
+    import defonet.physics as physics
+    from defonet.data.foam_paths import plan_foam_paths
+
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "conf" / "dataset"
+                          / "foam.yaml").read_text())
+    paths = plan_foam_paths(cfg, 8, np.random.default_rng(0))
+    scenes = [spec.scene for path in paths for spec in path]
+    assert scenes and all(type(s) is physics.WheelOnFoamScene for s in scenes)
+    assert {s.physics_model for s in scenes} == {"hyperelastic"}
+    assert "WheelOnFoamScene" in physics.__all__ and "solve_wheel_path" in physics.__all__
+    assert not any("Patch" in name for name in physics.__all__)
+    with pytest.raises(AttributeError, match="WheelOnFoamScene"):
+        physics.FoamScene  # noqa: B018
+    for name in physics.__all__:  # every exported name resolves
+        assert getattr(physics, name) is not None

@@ -2,8 +2,9 @@
 
 Planks: linear elasticity on triquadratic hexes (`ElementHex2`), one layer through the
 thickness — trilinear hexes shear-lock on thin plates (docs/physics.md) — solved directly with
-SuperLU; CG stalls on thin quadratic plates. Foam under a pressure patch (`FoamScene`, the
-landed linear model): trilinear hexes graded towards the patch, Jacobi-preconditioned CG.
+SuperLU; CG stalls on thin quadratic plates. Small-strain foam under a pressure patch
+(`PressurePatchFoamScene`, the linear reference): trilinear hexes graded towards the patch,
+Jacobi-preconditioned CG.
 A rigid wheel on foam (`WheelOnFoamScene`, the foam dataset's scene): the finite-strain
 contact solver of `physics.contact`; `solve_wheel_path` returns one `Solution` per force of a
 load path.
@@ -23,7 +24,7 @@ import trimesh
 
 from defonet.physics.assembly import assemble_stiffness, patch_pressure_load_z
 from defonet.physics.mesh import BrickMesh, box_surface_faces, brick_mesh, surface_trimesh
-from defonet.physics.scenes import BridgeScene, FoamScene, WheelOnFoamScene
+from defonet.physics.scenes import BridgeScene, PressurePatchFoamScene, WheelOnFoamScene
 
 
 class SolverError(RuntimeError):
@@ -54,7 +55,7 @@ class Solution:
     contact: dict | None = None
 
 
-def solve(scene: BridgeScene | FoamScene | WheelOnFoamScene) -> Solution:
+def solve(scene: BridgeScene | PressurePatchFoamScene | WheelOnFoamScene) -> Solution:
     if isinstance(scene, WheelOnFoamScene):
         return solve_wheel_path(scene, [scene.force_n])[0]
     # One BLAS thread: these small solves gain nothing from threads, and on a shared 2-core
@@ -118,7 +119,7 @@ def single_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _solve(scene: BridgeScene | FoamScene) -> Solution:
+def _solve(scene: BridgeScene | PressurePatchFoamScene) -> Solution:
     start = time.perf_counter()
     material = scene.material
     if isinstance(scene, BridgeScene):

@@ -6,8 +6,9 @@ each side wheel to carry 35 % of the weight and each castor 15 % (the battery an
 mast sit near the axle, over the driven wheels, which need the weight for traction; the
 castors only keep the base level). The wheels' shapes (for the rigid-wheel contact on foam)
 are in `physics.wheels`: a 76 mm × 20 mm tyre with 5 mm rounded edges, and a 50 mm ball for
-each castor. The fixed contact patches below belong to the landed linear patch model
-(`FoamScene`) only: in the contact model the patch is an output of the solve.
+each castor. The fixed contact patches below belong to the small-strain pressure-patch model
+(`scenes.PressurePatchFoamScene`) only: in the contact model the patch is an output of the
+solve.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The bodies we simulate: a simply supported plank bridge and a foam block under a wheel.
+"""The bodies we simulate: a simply supported plank bridge and a foam board under a wheel.
 
 World frame (metres), shared by both scenes and by the voxel grids built around them:
 - x along the span (bridge) or the block's length (foam); y across, centred on y = 0; z up.
@@ -6,11 +6,14 @@ World frame (metres), shared by both scenes and by the voxel grids built around 
 - Bridge: the left support line is at x = 0, the right at x = length_m (the plank ends sit on
   the supports: `length_m` is the span), both along the bottom edges (z = −thickness).
   Left = pin (ux = uz = 0), right = roller (uz = 0); one point also holds uy = 0.
-- Foam: the block covers 0 ≤ x ≤ length_m and rests bonded on a rigid floor at z = −thickness.
 - Loads: downward uniform pressure over a rectangular patch on the top face, its centre at
   (load_position_m, load_offset_y_m); `force_n` is the patch's total force.
 - `WheelOnFoamScene` (the foam dataset's scene) is a rigid wheel pressed into a foam board
   and lives in the wheel's own contact frame instead (see its docstring).
+- `PressurePatchFoamScene` is a small-strain foam block under a fixed wheel-sized pressure
+  patch (its sink is exactly proportional to force): no dataset simulates it; it stays as the
+  linear reference that tests/test_physics_foam.py checks against Boussinesq's estimate. Its
+  block covers 0 ≤ x ≤ length_m and rests bonded on a rigid floor at z = −thickness.
 """
 
 from __future__ import annotations
@@ -133,7 +136,13 @@ class BridgeScene(_LoadedBox):
 
 
 @dataclass(frozen=True)
-class FoamScene(_LoadedBox):
+class PressurePatchFoamScene(_LoadedBox):
+    """Small-strain (Hooke) foam block under a uniform pressure on a fixed wheel-sized patch.
+
+    Not the foam dataset's physics (that is `WheelOnFoamScene`): a linear reference whose sink
+    scales exactly with force / modulus, checked against Steinbrenner's layered Boussinesq
+    estimate (tests/test_physics_foam.py, benchmarks/bench_fem.py)."""
+
     wheel: str = "side"
     load_patch_m: tuple[float, float] | None = None  # None → the wheel's contact patch
     load_offset_y_m: float = 0.0
