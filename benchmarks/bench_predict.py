@@ -307,7 +307,31 @@ def bench_predictor(checkpoint: Path, reps: int) -> dict:
         out[precision] = {k: min(s[k] for s in stages) for k in stages[0]}
         if bare_ms:
             out[precision]["bare_network"] = min(bare_ms)
+    out["auto"] = auto_choice(checkpoint)
     return out
+
+
+def auto_choice(checkpoint: Path) -> dict:
+    """What `--precision auto` picks for this checkpoint here, measured now: its probe runs in
+    an empty cache folder, so no choice cached by an earlier run (another torch, another load
+    on the machine) stands in for this run's measurement."""
+    from defonet.predictor import Predictor
+
+    with tempfile.TemporaryDirectory(prefix="defonet-bench-cache-") as folder:
+        previous = os.environ.get("DEFONET_CACHE_DIR")
+        os.environ["DEFONET_CACHE_DIR"] = folder
+        try:
+            started = time.perf_counter()
+            predictor = Predictor.from_checkpoint(checkpoint)
+            seconds = time.perf_counter() - started
+        finally:
+            if previous is None:
+                os.environ.pop("DEFONET_CACHE_DIR", None)
+            else:
+                os.environ["DEFONET_CACHE_DIR"] = previous
+    probe = predictor.precision_probe
+    return {"precision": predictor.precision, "source": predictor.precision_source,
+            "load_and_probe_s": seconds, "probe": None if probe is None else probe.to_dict()}
 
 
 def bare_network(predictor, depth, camera, kwargs):
@@ -496,6 +520,18 @@ def report(results: dict) -> str:
                          f"{t['network']:.1f} | {t['readout']:.1f} | {t['total']:.1f} | "
                          f"{bare} |")
         lines.append("")
+        auto = pred.get("auto")
+        if auto:
+            faster = min(("fp32", "bf16"), key=lambda p: pred[p]["total"])
+            probe = auto["probe"]
+            how = (f"probe: best network call fp32 {probe['best_ms']['fp32']:.1f} ms, bf16 "
+                   f"{probe['best_ms']['bf16']:.1f} ms over {probe['calls']['fp32']} + "
+                   f"{probe['calls']['bf16']} timed calls"
+                   if probe else auto["source"])
+            lines += [f"`--precision auto` picks **{auto['precision']}** here ({how}; load and "
+                      f"probe {auto['load_and_probe_s']:.2f} s, once per machine and network); "
+                      f"the faster end to end in the table: {faster} → "
+                      f"{'agrees' if faster == auto['precision'] else 'DISAGREES'}.", ""]
     if results.get("accuracy"):
         acc = results["accuracy"]
         lines += ["## Accuracy of each numeric variant (trained checkpoint)", "",

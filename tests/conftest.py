@@ -30,6 +30,19 @@ def the_project_folder_stays_untouched():
                     "give each store and artifact location a tmp_path", pytrace=False)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def precision_cache_in_the_session_folder(tmp_path_factory):
+    """`--precision auto` keeps its measured choice in the user's cache folder: tests (and the
+    commands they start, which inherit the environment) keep theirs in pytest's own folder."""
+    previous = os.environ.get("DEFONET_CACHE_DIR")
+    os.environ["DEFONET_CACHE_DIR"] = str(tmp_path_factory.mktemp("defonet-cache"))
+    yield
+    if previous is None:
+        os.environ.pop("DEFONET_CACHE_DIR", None)
+    else:
+        os.environ["DEFONET_CACHE_DIR"] = previous
+
+
 @pytest.fixture
 def rng():
     import numpy as np

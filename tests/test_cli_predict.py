@@ -142,3 +142,31 @@ def test_route_checkpoint_argument_is_checked(tmp_path, capsys):
     paper_map = Path(__file__).resolve().parents[1] / "conf" / "maps" / "paper_route.yaml"
     code, _, err = run(["route", "--map", paper_map, "--checkpoint", "lava=x.pt"], capsys)
     assert code == 2 and "lava=x.pt" in err
+
+
+def test_predict_json_and_summary_say_which_precision_ran(files, tmp_path, capsys):
+    code, out, err = run(predict_argv(files, tmp_path, "--precision", "fp32"), capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "out.json").read_text())
+    assert (data["precision"], data["precision_source"]) == ("fp32", "given")
+    assert "precision      fp32 (given)" in out
+
+
+def test_predict_survives_a_corrupt_precision_cache(files, tmp_path, capsys, monkeypatch):
+    """`--precision auto` reads its cached choice; a cache file gone bad (a crash mid-write by
+    another tool, a full disk) is measured again, not a failed prediction."""
+    from defonet import hardware
+
+    monkeypatch.setattr(hardware, "native_bf16", lambda: True)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("DEFONET_CACHE_DIR", str(cache))
+    sources = []
+    for spoil in (False, True, False):
+        if spoil:
+            for path in cache.glob("precision-*.json"):
+                path.write_bytes(b'{"key": {"cpu_model": "trunc')
+        code, out, err = run(predict_argv(files, tmp_path / "out"), capsys)
+        assert code == 0, err
+        sources.append(json.loads((tmp_path / "out" / "out.json").read_text())
+                       ["precision_source"])
+    assert sources == ["measured", "measured", "cached"]

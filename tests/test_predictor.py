@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from unittest.mock import ANY
 
 import numpy as np
 import pytest
@@ -181,22 +182,202 @@ def test_bf16_precision_stays_close_to_fp32(tmp_path, view):
         Predictor.from_checkpoint(path, precision="fp8")
 
 
-@pytest.mark.parametrize("native, chosen", [(False, "fp32"), (True, "bf16")])
-def test_auto_precision_is_bf16_only_where_the_cpu_has_native_bf16(monkeypatch, tmp_path,
-                                                                  capsys, native, chosen):
+class FakeClock:
+    """perf_counter stand-in: time moves only when a fake network call says it took some."""
+
+    def __init__(self):
+        self.now_s = 0.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def fake_network(clock: FakeClock, cost_s: dict, log: list):
+    def run(precision):
+        log.append(precision)
+        clock.now_s += cost_s[precision]
+
+    return run
+
+
+def test_probe_times_each_precision_in_a_block_a_fixed_number_of_times():
+    from defonet.precision import PROBE_CALLS, probe
+
+    clock, log = FakeClock(), []
+    result = probe(fake_network(clock, {"fp32": 0.010, "bf16": 0.008}, log), clock=clock)
+    # one warm-up and PROBE_CALLS timed calls each, fp32's block before bf16's
+    assert log == ["fp32"] * (1 + PROBE_CALLS) + ["bf16"] * (1 + PROBE_CALLS)
+    assert result.calls == {"fp32": PROBE_CALLS, "bf16": PROBE_CALLS}
+    assert result.best_ms == pytest.approx({"fp32": 10.0, "bf16": 8.0})
+    assert result.choice == "bf16"
+
+
+@pytest.mark.parametrize("cost_s, timed", [
+    # 1 s (half the 2 s deadline) per precision from its block's start: a warm-up to 0.3 s,
+    # timed calls ending at 0.6, 0.9 and 1.2 s, the last past the share
+    (0.3, 3),
+    (0.7, 1),  # a call longer than the share: the warm-up and one timed call, then no more
+    (5.0, 1),  # far past the whole deadline: still exactly two calls per precision
+])
+def test_probe_stops_starting_calls_once_its_deadline_share_is_spent(cost_s, timed):
+    from defonet.precision import probe
+
+    clock, log = FakeClock(), []
+    result = probe(fake_network(clock, {"fp32": cost_s, "bf16": cost_s}, log), calls=5,
+                   deadline_s=2.0, clock=clock)
+    assert result.calls == {"fp32": timed, "bf16": timed}
+    assert len(log) == 2 * (1 + timed)
+    assert result.choice == "fp32"  # a tie keeps the exact precision
+
+
+@pytest.mark.parametrize("bf16_over_fp32, choice", [(0.90, "bf16"), (0.97, "fp32"),
+                                                    (1.10, "fp32")])
+def test_probe_picks_bf16_only_when_clearly_faster(bf16_over_fp32, choice):
+    from defonet.precision import BF16_MIN_GAIN, probe
+
+    assert 0.90 < 1 - BF16_MIN_GAIN < 0.97
+    clock = FakeClock()
+    result = probe(fake_network(clock, {"fp32": 0.0144, "bf16": 0.0144 * bf16_over_fp32}, []),
+                   clock=clock)
+    assert result.choice == choice
+
+
+@pytest.fixture
+def probes(monkeypatch, tmp_path):
+    """A CPU with native bf16, an empty cache folder, and the real probe (on the real tiny
+    network) recorded, its verdict set to `probes.choice` so both outcomes can be tested."""
+    import dataclasses
+
+    from defonet import hardware
+    from defonet import precision as precision_choice
+
+    monkeypatch.setattr(hardware, "native_bf16", lambda: True)
+    monkeypatch.setenv("DEFONET_CACHE_DIR", str(tmp_path / "cache"))
+    real_probe = precision_choice.probe
+
+    class Recorder(list):
+        choice = "bf16"
+
+        def __call__(self, run):
+            result = real_probe(run)
+            self.append(result)
+            return dataclasses.replace(result, choice=self.choice)
+
+    recorder = Recorder()
+    monkeypatch.setattr(precision_choice, "probe", recorder)
+    return recorder
+
+
+def cache_files(tmp_path):
+    return sorted((tmp_path / "cache").glob("precision-*.json"))
+
+
+def test_auto_measures_once_then_reuses_the_cached_choice(tmp_path, probes):
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    first = Predictor.from_checkpoint(path)  # the default is auto
+    assert (first.precision, first.precision_source) == ("bf16", "measured")
+    assert len(probes) == 1 and set(probes[0].calls) == {"fp32", "bf16"}
+    [cached] = cache_files(tmp_path)
+    assert json.loads(cached.read_text())["choice"] == "bf16"
+    probes.choice = "fp32"  # a new probe would now say fp32: the cache must win
+    again = Predictor.from_checkpoint(path)
+    assert (again.precision, again.precision_source) == ("bf16", "cached")
+    assert len(probes) == 1
+
+
+def test_auto_measures_again_when_the_key_changes(tmp_path, probes, monkeypatch):
+    import torch
+
     from defonet import hardware
 
-    monkeypatch.setattr(hardware, "native_bf16", lambda: native)
     path = tiny_checkpoint(tmp_path / "generator.pt")
-    assert Predictor.from_checkpoint(path).precision == chosen  # the default is auto
-    assert Predictor.from_checkpoint(path, precision="fp32").precision == "fp32"
+    Predictor.from_checkpoint(path)
+    assert len(probes) == 1
+    # another architecture (the same grid and conditions, wider channels)
+    wider = tiny_checkpoint(tmp_path / "wider.pt", channels=(4, 12))
+    assert Predictor.from_checkpoint(wider).precision_source == "measured"
+    # another CPU, another torch version, another thread count: each its own measurement
+    monkeypatch.setattr(hardware, "cpu_model", lambda: "Another CPU @ 3.0GHz")
+    assert Predictor.from_checkpoint(path).precision_source == "measured"
+    monkeypatch.setattr(torch, "__version__", "0.0.1")
+    assert Predictor.from_checkpoint(path).precision_source == "measured"
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 97)
+    assert Predictor.from_checkpoint(path).precision_source == "measured"
+    assert len(probes) == 5 and len(cache_files(tmp_path)) == 5
+    assert Predictor.from_checkpoint(path).precision_source == "cached"
+
+
+def test_an_explicit_precision_is_honoured_without_a_probe(tmp_path, probes, capsys):
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    for precision in ("fp32", "bf16"):
+        predictor = Predictor.from_checkpoint(path, precision=precision)
+        assert (predictor.precision, predictor.precision_source) == (precision, "given")
+    assert probes == [] and cache_files(tmp_path) == []
+    assert capsys.readouterr().err == ""  # native bf16 here: no warning
+
+
+@pytest.mark.parametrize("content", [b"\xff\xfe not json", b"[1, 2]", b'{"choice": "bf16"}',
+                                     b""])
+def test_a_corrupt_cache_file_is_measured_again_and_rewritten(tmp_path, probes, content):
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    Predictor.from_checkpoint(path)
+    [cached] = cache_files(tmp_path)
+    good = json.loads(cached.read_text())
+    cached.write_bytes(content)
+    predictor = Predictor.from_checkpoint(path)
+    assert (predictor.precision, predictor.precision_source) == ("bf16", "measured")
+    assert json.loads(cached.read_text()) == {**good, "best_ms": ANY, "calls": ANY}
+    # a file whose choice is not a precision is not believed either
+    cached.write_text(json.dumps({**good, "choice": "fp16"}))
+    assert Predictor.from_checkpoint(path).precision_source == "measured"
+
+
+def test_an_unwritable_cache_folder_is_one_warning_not_a_failure(tmp_path, probes, capsys,
+                                                                 monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("DEFONET_CACHE_DIR", str(blocker / "cache"))
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    predictor = Predictor.from_checkpoint(path)
+    assert (predictor.precision, predictor.precision_source) == ("bf16", "measured")
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "warning" in err and "measured again" in err
+
+
+def test_the_probe_leaves_the_fp32_network_as_loaded(tmp_path, view, probes):
+    """The probe runs bf16 on a channels-last copy: a choice of fp32 predicts exactly what an
+    explicit fp32 predictor does."""
+    png, cam_yaml = view
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    probes.choice = "fp32"
+    auto = Predictor.from_checkpoint(path)
+    assert (auto.precision, auto.precision_source) == ("fp32", "measured")
+    kwargs = dict(material="plywood", payload_kg=5.0, load_position_m=0.3, roi=roi())
+    explicit = Predictor.from_checkpoint(path, precision="fp32").predict(png, cam_yaml, **kwargs)
+    assert np.array_equal(auto.predict(png, cam_yaml, **kwargs).output, explicit.output)
+    for parameter in auto.loaded.generator.parameters():
+        assert parameter.is_contiguous()
+
+
+def test_auto_is_fp32_without_native_bf16_and_bf16_then_warns(monkeypatch, tmp_path, capsys):
+    from defonet import hardware
+    from defonet import precision as precision_choice
+
+    def no_probe(run):
+        raise AssertionError("no probe without native bf16")
+
+    monkeypatch.setattr(hardware, "native_bf16", lambda: False)
+    monkeypatch.setattr(precision_choice, "probe", no_probe)
+    monkeypatch.setenv("DEFONET_CACHE_DIR", str(tmp_path / "cache"))
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    auto = Predictor.from_checkpoint(path)
+    assert (auto.precision, auto.precision_source) == ("fp32", "no native bf16")
+    assert capsys.readouterr().err == ""
     # An explicit bf16 is honoured; without native units it says, in one line, why it is slow.
     assert Predictor.from_checkpoint(path, precision="bf16").precision == "bf16"
     err = capsys.readouterr().err
-    if native:
-        assert err == ""
-    else:
-        assert err.count("\n") == 1 and "warning: bf16" in err and "emulated" in err
+    assert err.count("\n") == 1 and "warning: bf16" in err and "emulated" in err
+    assert not (tmp_path / "cache").exists()
 
 
 def test_native_bf16_reads_the_cpu_capability(monkeypatch):

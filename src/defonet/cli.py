@@ -56,8 +56,11 @@ def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) ->
     cmd.add_argument("--clearance-m", type=_finite, default=None,
                      help="robot ground clearance in m (default: the Turtlebot 2's, paper §IV-A)")
     cmd.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
-                     help="network precision on CPU (auto: bf16 where the CPU has native bf16 "
-                          "units, AMX or AVX512-BF16, else fp32)")
+                     help="network precision on CPU. auto: fp32 without native bf16 units "
+                          "(AMX, AVX512-BF16); with them, both are timed on this machine the "
+                          "first time (about a second) and the faster is kept in "
+                          "$DEFONET_CACHE_DIR, else $XDG_CACHE_HOME/defonet or "
+                          "~/.cache/defonet, per CPU, torch version and network")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -185,12 +188,14 @@ def cmd_predict(args) -> int:
         blobs.append((args.mesh, mesh_bytes(result.surface_mesh(), args.mesh)))
     if args.json is not None:
         data = {"checkpoint": str(args.checkpoint), "depth": str(args.depth),
-                "model": predictor.loaded.model_name, **result.to_dict()}
+                "model": predictor.loaded.model_name, "precision": predictor.precision,
+                "precision_source": predictor.precision_source, **result.to_dict()}
         blobs.append((args.json, json_bytes(data)))
     for path, data in blobs:
         write_atomic(path, data)
     print(f"defonet predict: {predictor.loaded.model_name} model, {args.depth}")
     print(result.summary())
+    print(f"precision      {predictor.precision} ({predictor.precision_source})")
     for path, _ in blobs:
         print(f"wrote {path}")
     return 0

@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -40,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from defonet import hardware, outputs
+from defonet import outputs
+from defonet import precision as precision_choice
 from defonet.errors import UserError
 from defonet.geometry.grid import GridSpec
 from defonet.outputs import finite_or_none
@@ -217,21 +217,16 @@ def deflection_readout(observed_top_m: np.ndarray, predicted_top_m: np.ndarray,
     return sag_m, float(grid.centres_m(0)[i]), float(grid.centres_m(1)[j])
 
 
-PRECISIONS = ("auto", "fp32", "bf16")
+PRECISIONS = precision_choice.PRECISIONS
 
 
-def resolve_precision(precision: str) -> str:
-    """`auto` → bf16 where the CPU has native bf16, else fp32. An explicit bf16 on a CPU
-    without it is honoured, with one warning line on stderr saying why it will be slow."""
-    if precision not in PRECISIONS:
-        raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
-    if precision == "auto":
-        return "bf16" if hardware.native_bf16() else "fp32"
-    if precision == "bf16" and not hardware.native_bf16():
-        print("defonet: warning: bf16 on a CPU without native bf16 (no AMX, no AVX512-BF16) is "
-              "emulated, ~20x slower than fp32 (268 vs 13.6 ms measured on an AVX2 CPU); "
-              "--precision auto picks fp32 here", file=sys.stderr)
-    return precision
+def network_architecture(loaded) -> dict | None:
+    """What fixes a network's cost (its model description, grid, condition width and head),
+    the precision cache's key; None for a model without a torch generator."""
+    if not hasattr(loaded, "generator"):
+        return None
+    return {"model_cfg": loaded.model_cfg, "resolution": loaded.grid.resolution,
+            "condition_dim": loaded.encoder.dim, "output_kind": loaded.output_kind}
 
 
 def _tracking_uri() -> str:
@@ -246,18 +241,42 @@ class Predictor:
     """A loaded generator plus the depth path and the safety check around it.
 
     `precision="bf16"` runs the network under CPU bfloat16 autocast in channels-last layout: on
-    CPUs with AMX/AVX-512 bf16 it is several times faster (reports/benchmark.md) and moves the
-    TSDF by < 0.01 voxel; elsewhere it is emulated and far slower. The default `auto` picks it
-    only where the CPU has native bf16 (`resolve_precision`); `self.precision` is the choice.
+    an AMX CPU it is several times faster (reports/benchmark.md) and moves the TSDF by < 0.01
+    voxel; without native bf16 units it is emulated and far slower, and with AVX512-BF16 alone
+    it can be slower than fp32. The default `auto` measures both on this machine once and keeps
+    the faster (`defonet.precision`); `self.precision` is the choice, `self.precision_source`
+    why (given, measured, cached, no native bf16).
     """
 
     def __init__(self, loaded, clearance_m: float = TURTLEBOT2_CLEARANCE_M,
                  robot_mass_kg: float | None = None, precision: str = "auto"):
-        self.precision = resolve_precision(precision)
+        if precision not in PRECISIONS:  # before any other work
+            raise UserError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
         self.loaded = loaded
         self.clearance_m = check_clearance_m(clearance_m)
         self.robot_mass_kg = robot_mass_kg
         self._fast_generator = None
+        choice = precision_choice.choose(precision, network_architecture(loaded),
+                                         self._probe_runner())
+        self.precision, self.precision_source = choice.precision, choice.source
+        self.precision_probe = choice.probe
+        if self.precision != "bf16":
+            self._fast_generator = None  # the probe's bf16 copy, not needed
+
+    def _probe_runner(self):
+        """One network call at a given precision on a board-like input grid and a mid-range
+        condition (the probe's workload: dense 3-D convs cost the same whatever the values)."""
+
+        def run(precision: str):
+            if not hasattr(self, "_probe_input"):
+                grid = np.zeros((1, *self.grid.shape), dtype=bool)
+                grid[0, :, :, : max(1, self.grid.resolution // 3)] = True
+                raw = [0.0 if code.field.kind == "categorical" else (code.low + code.high) / 2
+                       for code in self.loaded.encoder.codes]
+                self._probe_input = (grid, np.asarray([raw], dtype=np.float64))
+            return self._network_at(precision, *self._probe_input)
+
+        return run
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, expect_model: str | None = None,
@@ -283,8 +302,14 @@ class Predictor:
 
     def network(self, input_occupancy: np.ndarray, raw: np.ndarray) -> np.ndarray:
         """The primary output (B, R, R, R) float32 for input grids and raw condition rows."""
-        if self.precision == "fp32" or not hasattr(self.loaded, "generator"):
+        return self._network_at(self.precision, input_occupancy, raw)
+
+    def _network_at(self, precision: str, input_occupancy: np.ndarray,
+                    raw: np.ndarray) -> np.ndarray:
+        if precision == "fp32" or not hasattr(self.loaded, "generator"):
             return np.asarray(self.loaded.predict(input_occupancy, raw), dtype=np.float32)
+        import copy
+
         import torch
 
         encoded = torch.from_numpy(self.loaded.encoder.encode(raw))
@@ -292,7 +317,9 @@ class Predictor:
         # channels-last lets oneDNN's bf16 3-D convs skip layout reorders (benchmark: ~2x)
         grids = grids.contiguous(memory_format=torch.channels_last_3d)
         if self._fast_generator is None:
-            self._fast_generator = self.loaded.generator.eval().to(
+            # a copy: `.to(memory_format)` converts in place, and the fp32 path (and the probe's
+            # fp32 timing) must keep the layout the checkpoint was loaded in
+            self._fast_generator = copy.deepcopy(self.loaded.generator).eval().to(
                 memory_format=torch.channels_last_3d)
         head = "tsdf" if self.loaded.output_kind == "tsdf" else "logits"
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
