@@ -144,6 +144,29 @@ def test_route_checkpoint_argument_is_checked(tmp_path, capsys):
     assert code == 2 and "lava=x.pt" in err
 
 
+def test_predict_help_describes_every_output(files, tmp_path, capsys):
+    """`predict --help` names the deflection and its interval, the verdict's three values, and
+    every field the --json file holds (read from a real run, so a new field must be described)."""
+    from defonet.planning.safety import SAFE, UNCERTAIN, UNSAFE
+
+    code, out, err = run(["predict", "--help"], capsys)
+    assert code == 0, err
+    help_text = " ".join(out.split())  # argparse rewraps: compare with single spaces
+    for words in ("max deflection", "interval", "split-conformal", "clearance", "exit status"):
+        assert words in help_text
+    for status in (SAFE, UNSAFE, UNCERTAIN):
+        assert f'"{status}"' in help_text and status.upper() in help_text
+    code, _, err = run(predict_argv(files, tmp_path), capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "out.json").read_text())
+    for key, value in data.items():
+        assert key in help_text, key
+        if isinstance(value, dict) and key == "verdict":
+            for inner in value:
+                assert f"verdict.{inner}" in help_text, inner
+    assert set(data["timings_ms"]) <= set(help_text.replace(",", " ").split())
+
+
 def test_predict_json_and_summary_say_which_precision_ran(files, tmp_path, capsys):
     code, out, err = run(predict_argv(files, tmp_path, "--precision", "fp32"), capsys)
     assert code == 0, err

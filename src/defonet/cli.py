@@ -63,6 +63,52 @@ def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) ->
                           "~/.cache/defonet, per CPU, torch version and network")
 
 
+PREDICT_DESCRIPTION = """\
+Predict the deformed body seen in one depth image under the robot's load: its largest
+deflection, an interval around it where the checkpoint is calibrated, and whether the robot
+may drive onto it (safe, unsafe or uncertain against its ground clearance)."""
+
+PREDICT_OUTPUTS = """\
+what it prints (one screen):
+  max deflection  the largest sag of the top surface under the load, in mm and voxels, and
+                  where (x, y in m); measured against the surface the depth image saw
+  interval        with a calibrated checkpoint (defonet calibrate): the split-conformal
+                  interval around it, holding the simulated deflection with the stated
+                  confidence (e.g. 90%); "unbounded" if the calibration had too few samples.
+                  An uncalibrated checkpoint gives no interval and says so in the verdict.
+  verdict         SAFE       the interval (uncalibrated: the deflection) lies below the
+                             clearance
+                  UNSAFE     the interval lies at or above the clearance, or nothing of the
+                             body was seen (deflection unknown)
+                  UNCERTAIN  the interval straddles the clearance (calibrated checkpoints
+                             only); `defonet route` treats it as an obstacle by default
+  timings         milliseconds per stage
+  precision       fp32 or bf16, the one the network ran in, and why (see --precision)
+exit status: 0 for a prediction whatever its verdict, 2 for a user error (one line on stderr).
+
+--json FILE fields (metres unless named otherwise; null where a value is unknown):
+  checkpoint, depth, model      what was run
+  precision, precision_source   fp32 or bf16, and why: given, measured, cached, no native bf16
+  max_deflection_m              the largest sag (positive down); max_deflection_voxels likewise
+  x_m, y_m                      where it peaks
+  verdict.status                "safe", "unsafe" or "uncertain"
+  verdict.safe                  true only for "safe" (a bare bool never drives onto uncertain)
+  verdict.deflection_m          the deflection judged
+  verdict.clearance_m           the robot's ground clearance it is judged against
+  verdict.margin_m              clearance minus deflection (> 0: room to spare)
+  verdict.interval_m            [low, high]; high null when unbounded; null when uncalibrated
+  verdict.confidence            the interval's coverage (e.g. 0.9); null when uncalibrated
+  verdict.reason                the verdict in words
+  condition                     the values the network was conditioned on (force_n from the
+                                payload)
+  output_kind                   "tsdf" (voxel units) or "occupancy" (probability)
+  grid                          resolution, origin_m, pitch_m of the network's voxel grid
+  n_points                      depth points inside the region of interest
+  input_voxels                  voxels those points occupy (the network's input)
+  predicted_voxels              voxels of the predicted deformed body
+  timings_ms                    conditions, depth_to_grid, network, readout, total"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="defonet",
@@ -71,7 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"defonet {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    cmd = sub.add_parser("predict", help="predict the deformed body seen in one depth image")
+    cmd = sub.add_parser("predict", help="predict the deformed body seen in one depth image",
+                         description=PREDICT_DESCRIPTION, epilog=PREDICT_OUTPUTS,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_depth_arguments(cmd)
     cmd.add_argument("--material", required=True, help="material name (as trained)")
     load = cmd.add_mutually_exclusive_group(required=True)
