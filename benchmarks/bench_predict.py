@@ -234,8 +234,9 @@ def bench_fem(reps: int) -> dict:
     return out
 
 
-def compact_checkpoint(folder: Path) -> Path:
-    """A compact 64³ generator.pt on the bridge dataset's grid (random weights, seeded)."""
+def random_checkpoint(folder: Path, name: str = "compact") -> Path:
+    """A 64³ generator.pt of conf/model/<name>.yaml on the bridge dataset's grid (random
+    weights, seeded: latency does not depend on them)."""
     import yaml
 
     from defonet.data.conditions import build_encoder
@@ -255,8 +256,8 @@ def compact_checkpoint(folder: Path) -> Path:
               ConditionField("load_position_m", "continuous", "m")]
     encoder = build_encoder("continuous", fields,
                             np.array([[0, robot_weight_n(0.0), 0.05], [1, 300.0, 0.55]]))
-    spec = model_spec("compact")
-    model_cfg = {"name": "compact", "resolution": 64,
+    spec = model_spec(name)
+    model_cfg = {"name": name, "resolution": 64,
                  "generator": {**spec, "channels": list(spec["channels"])}}
     torch.manual_seed(0)
     generator = build_generator(model_cfg, encoder.dim)
@@ -431,6 +432,34 @@ def fmt(ms: float) -> str:
     return f"{ms:.1f}" if ms < 1000 else f"{ms / 1000:.2f} s"
 
 
+def predictor_lines(pred: dict) -> list[str]:
+    """The end-to-end section: both precisions timed, and what `--precision auto` picked."""
+    lines = ["## End-to-end `Predictor.predict` (640×480 depth image → verdict)", "",
+             f"Checkpoint: {pred['checkpoint']}. Best of {pred['reps']} calls per stage, each "
+             "precision timed in its own block (ms):", "",
+             "| precision | conditions | depth → grid | network | readout | total | "
+             "bare network, same rounds |",
+             "|---|---|---|---|---|---|---|"]
+    for precision in ("fp32", "bf16"):
+        t = pred[precision]
+        bare = f"{t['bare_network']:.1f}" if "bare_network" in t else "—"
+        lines.append(f"| {precision} | {t['conditions']:.1f} | {t['depth_to_grid']:.1f} | "
+                     f"{t['network']:.1f} | {t['readout']:.1f} | {t['total']:.1f} | {bare} |")
+    lines.append("")
+    auto = pred.get("auto")
+    if auto:
+        faster = min(("fp32", "bf16"), key=lambda p: pred[p]["total"])
+        probe = auto["probe"]
+        how = (f"probe: best network call fp32 {probe['best_ms']['fp32']:.1f} ms, bf16 "
+               f"{probe['best_ms']['bf16']:.1f} ms over {probe['calls']['fp32']} + "
+               f"{probe['calls']['bf16']} timed calls" if probe else auto["source"])
+        lines += [f"`--precision auto` picks **{auto['precision']}** here ({how}; load and "
+                  f"probe {auto['load_and_probe_s']:.2f} s, once per machine and network); "
+                  f"the faster end to end in the table: {faster} → "
+                  f"{'agrees' if faster == auto['precision'] else 'DISAGREES'}.", ""]
+    return lines
+
+
 def report(results: dict) -> str:
     fem = results["fem"]
     fem_ms = next(iter(fem.values()))["cold_ms"]
@@ -506,32 +535,7 @@ def report(results: dict) -> str:
                          f"voxels → {'PASS' if ok else 'FAIL'} (tolerance 1e-4)")
         lines.append("")
     if results.get("predictor"):
-        pred = results["predictor"]
-        lines += ["## End-to-end `Predictor.predict` (640×480 depth image → verdict)", "",
-                  f"Checkpoint: {pred['checkpoint']}. Best of {pred['reps']} calls per stage, each "
-                  "precision timed in its own block (ms):", "",
-                  "| precision | conditions | depth → grid | network | readout | total | "
-                  "bare network, same rounds |",
-                  "|---|---|---|---|---|---|---|"]
-        for precision in ("fp32", "bf16"):
-            t = pred[precision]
-            bare = f"{t['bare_network']:.1f}" if "bare_network" in t else "—"
-            lines.append(f"| {precision} | {t['conditions']:.1f} | {t['depth_to_grid']:.1f} | "
-                         f"{t['network']:.1f} | {t['readout']:.1f} | {t['total']:.1f} | "
-                         f"{bare} |")
-        lines.append("")
-        auto = pred.get("auto")
-        if auto:
-            faster = min(("fp32", "bf16"), key=lambda p: pred[p]["total"])
-            probe = auto["probe"]
-            how = (f"probe: best network call fp32 {probe['best_ms']['fp32']:.1f} ms, bf16 "
-                   f"{probe['best_ms']['bf16']:.1f} ms over {probe['calls']['fp32']} + "
-                   f"{probe['calls']['bf16']} timed calls"
-                   if probe else auto["source"])
-            lines += [f"`--precision auto` picks **{auto['precision']}** here ({how}; load and "
-                      f"probe {auto['load_and_probe_s']:.2f} s, once per machine and network); "
-                      f"the faster end to end in the table: {faster} → "
-                      f"{'agrees' if faster == auto['precision'] else 'DISAGREES'}.", ""]
+        lines += predictor_lines(results["predictor"])
     if results.get("accuracy"):
         acc = results["accuracy"]
         lines += ["## Accuracy of each numeric variant (trained checkpoint)", "",
@@ -728,12 +732,31 @@ def main() -> int:
     parser.add_argument("--budget-s", type=float, default=90.0,
                         help="time budget of the interleaved batch-1 rounds")
     parser.add_argument("--no-compile", action="store_true", help="skip torch.compile")
-    parser.add_argument("--checkpoint", type=Path, help="also time Predictor.predict with it")
+    parser.add_argument("--checkpoint", type=Path,
+                        help="time Predictor.predict with it (default: a random-weight one of "
+                             "--model)")
+    parser.add_argument("--model", default="slim",
+                        help="conf/model/<name> of the random-weight checkpoint Predictor.predict "
+                             "is timed with when no --checkpoint is given (default: slim, the "
+                             "CPU profile's model)")
     parser.add_argument("--dataset", type=Path,
                         help="with --checkpoint: measure each numeric variant's accuracy on it")
+    parser.add_argument("--predictor-only", action="store_true",
+                        help="time only Predictor.predict (fp32, bf16 and what auto picks) and "
+                             "print that section; writes no report")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmark.md")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.predictor_only:
+        with tempfile.TemporaryDirectory() as folder:
+            checkpoint = args.checkpoint or random_checkpoint(Path(folder), args.model)
+            pred = bench_predictor(checkpoint, args.reps)
+        pred["checkpoint"] = (str(args.checkpoint) if args.checkpoint
+                              else f"{args.model}, random weights")
+        print(f"{hardware.describe_cpu()}, torch {torch.__version__}, {args.threads} threads, "
+              f"load average {os.getloadavg()[0]:.1f}\n")
+        print("\n".join(predictor_lines(pred)))
+        return 0
     load_at_start = f"{os.getloadavg()[0]:.1f}"
     started = time.perf_counter()
     notes = []
@@ -757,8 +780,8 @@ def main() -> int:
         results["dataset"] = str(args.dataset)
         results["accuracy"] = accuracy_on_dataset(args.checkpoint, args.dataset, args.threads)
     with tempfile.TemporaryDirectory() as folder:
-        checkpoint = args.checkpoint or compact_checkpoint(Path(folder))
-        label = str(args.checkpoint) if args.checkpoint else "compact, random weights"
+        checkpoint = args.checkpoint or random_checkpoint(Path(folder), args.model)
+        label = str(args.checkpoint) if args.checkpoint else f"{args.model}, random weights"
         results["predictor"] = bench_predictor(checkpoint, args.reps)
         results["predictor"]["checkpoint"] = label
     notes += [
