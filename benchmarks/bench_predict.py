@@ -453,8 +453,10 @@ def predictor_lines(pred: dict) -> list[str]:
         how = (f"probe: best network call fp32 {probe['best_ms']['fp32']:.1f} ms, bf16 "
                f"{probe['best_ms']['bf16']:.1f} ms over {probe['calls']['fp32']} + "
                f"{probe['calls']['bf16']} timed calls" if probe else auto["source"])
+        kept = ("once per machine and network" if auto["source"] == "measured"
+                else auto["source"])
         lines += [f"`--precision auto` picks **{auto['precision']}** here ({how}; load and "
-                  f"probe {auto['load_and_probe_s']:.2f} s, once per machine and network); "
+                  f"probe {auto['load_and_probe_s']:.2f} s, {kept}); "
                   f"the faster end to end in the table: {faster} → "
                   f"{'agrees' if faster == auto['precision'] else 'DISAGREES'}.", ""]
     return lines

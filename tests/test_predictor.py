@@ -200,33 +200,35 @@ def fake_network(clock: FakeClock, cost_s: dict, log: list):
     return run
 
 
-def test_probe_times_each_precision_in_a_block_a_fixed_number_of_times():
+def test_probe_alternates_the_precisions_a_fixed_number_of_rounds():
     from defonet.precision import PROBE_CALLS, probe
 
     clock, log = FakeClock(), []
     result = probe(fake_network(clock, {"fp32": 0.010, "bf16": 0.008}, log), clock=clock)
-    # one warm-up and PROBE_CALLS timed calls each, fp32's block before bf16's
-    assert log == ["fp32"] * (1 + PROBE_CALLS) + ["bf16"] * (1 + PROBE_CALLS)
-    assert result.calls == {"fp32": PROBE_CALLS, "bf16": PROBE_CALLS}
+    # a warm-up of each, then PROBE_CALLS rounds of one call each, the order flipped per round
+    rounds = [["fp32", "bf16"] if i % 2 == 0 else ["bf16", "fp32"] for i in range(PROBE_CALLS)]
+    assert log == ["fp32", "bf16"] + [p for pair in rounds for p in pair]
+    assert result.calls == {"fp32": PROBE_CALLS, "bf16": PROBE_CALLS} and result.settled
     assert result.best_ms == pytest.approx({"fp32": 10.0, "bf16": 8.0})
     assert result.choice == "bf16"
 
 
-@pytest.mark.parametrize("cost_s, timed", [
-    # 1 s (half the 2 s deadline) per precision from its block's start: a warm-up to 0.3 s,
-    # timed calls ending at 0.6, 0.9 and 1.2 s, the last past the share
+@pytest.mark.parametrize("cost_s, rounds", [
+    # 2 s deadline: warm-ups end at 0.6 s, rounds at 1.2, 1.8 and 2.4 s, the last past it
     (0.3, 3),
-    (0.7, 1),  # a call longer than the share: the warm-up and one timed call, then no more
-    (5.0, 1),  # far past the whole deadline: still exactly two calls per precision
+    (0.7, 1),  # the warm-ups and one round outlast the deadline: no second round
+    (5.0, 1),  # far past it: still exactly two calls per precision
+    (0.001, 5),  # fast: every round, the deadline never reached
 ])
-def test_probe_stops_starting_calls_once_its_deadline_share_is_spent(cost_s, timed):
+def test_probe_starts_no_round_after_its_deadline(cost_s, rounds):
     from defonet.precision import probe
 
     clock, log = FakeClock(), []
     result = probe(fake_network(clock, {"fp32": cost_s, "bf16": cost_s}, log), calls=5,
                    deadline_s=2.0, clock=clock)
-    assert result.calls == {"fp32": timed, "bf16": timed}
-    assert len(log) == 2 * (1 + timed)
+    assert result.calls == {"fp32": rounds, "bf16": rounds}
+    assert len(log) == 2 * (1 + rounds)
+    assert result.settled is (rounds == 5)  # a probe cut short says so
     assert result.choice == "fp32"  # a tie keeps the exact precision
 
 
@@ -261,7 +263,7 @@ def probes(monkeypatch, tmp_path):
         def __call__(self, run):
             result = real_probe(run)
             self.append(result)
-            return dataclasses.replace(result, choice=self.choice)
+            return dataclasses.replace(result, choice=self.choice, settled=True)
 
     recorder = Recorder()
     monkeypatch.setattr(precision_choice, "probe", recorder)
@@ -305,6 +307,23 @@ def test_auto_measures_again_when_the_key_changes(tmp_path, probes, monkeypatch)
     assert Predictor.from_checkpoint(path).precision_source == "measured"
     assert len(probes) == 5 and len(cache_files(tmp_path)) == 5
     assert Predictor.from_checkpoint(path).precision_source == "cached"
+
+
+def test_a_probe_cut_short_decides_for_this_process_only(tmp_path, probes, monkeypatch):
+    """On a machine too loaded for the probe to finish its rounds, the choice is not kept:
+    the next process measures again."""
+    import dataclasses
+
+    from defonet import precision as precision_choice
+
+    real_probe = precision_choice.probe
+    monkeypatch.setattr(precision_choice, "probe",
+                        lambda run: dataclasses.replace(real_probe(run), settled=False))
+    path = tiny_checkpoint(tmp_path / "generator.pt")
+    for _ in range(2):
+        predictor = Predictor.from_checkpoint(path)
+        assert predictor.precision_source == precision_choice.BUSY_SOURCE
+    assert cache_files(tmp_path) == []
 
 
 def test_an_explicit_precision_is_honoured_without_a_probe(tmp_path, probes, capsys):

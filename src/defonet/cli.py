@@ -88,7 +88,8 @@ exit status: 0 for a prediction whatever its verdict, 2 for a user error (one li
 
 --json FILE fields (metres unless named otherwise; null where a value is unknown):
   checkpoint, depth, model      what was run
-  precision, precision_source   fp32 or bf16, and why: given, measured, cached, no native bf16
+  precision, precision_source   fp32 or bf16, and why: given, measured, cached, no native
+                                bf16, or measured on a busy machine, not cached
   max_deflection_m              the largest sag (positive down); max_deflection_voxels likewise
   x_m, y_m                      where it peaks
   verdict.status                "safe", "unsafe" or "uncertain"

@@ -7,7 +7,8 @@ an AMX Xeon runs it several times faster in bf16. So `--precision auto`:
 - without native bf16 units (AVX2: bf16 is emulated, 268 ms against 13.6 ms fp32 for the slim
   model) picks fp32 without measuring;
 - with them, times the loaded network in fp32 and in bf16 (`probe`: a fixed, small number of
-  calls with a deadline) and keeps bf16 only when it is clearly faster (fp32 is exact);
+  alternating calls with a deadline) and keeps bf16 only when it is clearly faster (fp32 is
+  exact); a probe the deadline cut short decides for this process and is not remembered;
 - remembers the choice in the user's cache folder, keyed on the CPU model and its kernel set,
   the torch version, the number of threads and the network's architecture (not its weights:
   they do not change the time), so the probe runs once per machine and network.
@@ -34,62 +35,68 @@ from defonet import hardware
 PRECISIONS = ("auto", "fp32", "bf16")
 #: the two a probe times, in this order
 MEASURED = ("fp32", "bf16")
-#: timed calls per precision, after one untimed warm-up call (oneDNN builds its kernels and
-#: reorders the weights on the first): the best of a few is what a robot's loop sees
+#: timed rounds (one call of each precision per round), after one untimed warm-up call of
+#: each (oneDNN builds its kernels and reorders the weights on the first): the best of a few
+#: is what an uncontended robot loop sees
 PROBE_CALLS = 5
-#: seconds for the whole probe, half per precision from the start of its block: once a
-#: precision's share is spent no further call of it starts (each gets one timed call at least)
+#: seconds for the whole probe, warm-ups included: no round starts after it (one always runs)
 PROBE_DEADLINE_S = 2.0
 #: bf16 must be this much faster to be chosen: fp32 is exact, and a few % is timing noise
 BF16_MIN_GAIN = 0.05
 
 CACHE_ENV = "DEFONET_CACHE_DIR"
+BUSY_SOURCE = "measured on a busy machine, not cached"
 CACHE_VERSION = 1
 
 
 @dataclass(frozen=True)
 class Probe:
-    """One measurement: the best call time (ms) and the number of timed calls per precision."""
+    """One measurement: the best call time (ms) and the number of timed calls per precision.
+    `settled`: every round ran; a probe the deadline cut short (a loaded machine) decides for
+    this process only and is not cached."""
 
     choice: str
     best_ms: dict[str, float]
     calls: dict[str, int]
+    settled: bool = True
 
     def to_dict(self) -> dict:
-        return {"choice": self.choice, "best_ms": self.best_ms, "calls": self.calls}
+        return {"choice": self.choice, "best_ms": self.best_ms, "calls": self.calls,
+                "settled": self.settled}
 
 
 def probe(run: Callable[[str], object], calls: int = PROBE_CALLS,
           deadline_s: float = PROBE_DEADLINE_S,
           clock: Callable[[], float] = time.perf_counter) -> Probe:
-    """Time `run(precision)` for fp32, then bf16, each in its own block.
+    """Time `run(precision)` for fp32 and bf16 in alternating rounds.
 
-    Blocks, not alternating calls, because a robot calls one precision in a loop: alternated,
-    each call starts with the other precision's weights in the caches. Per precision: one
-    warm-up call, then timed calls until `calls` are done or its half of `deadline_s` (counted
-    from the start of its block, so a slow fp32 leaves bf16 its full share) is spent. Bounded
-    by construction: at most 2 × (1 + calls) calls, and a block starts no call after its share
-    except the one warm-up and one timed call each precision always gets.
+    One untimed warm-up call of each, then rounds of one timed call of each, the order flipped
+    every round (fp32 first, then bf16 first, ...), so both see the same moments of a shared
+    machine and neither always runs right after the other. Rounds stop after `calls`, or when
+    `deadline_s` (counted from the first warm-up) has passed at the end of one. Bounded by
+    construction: at most 2 × (1 + calls) calls, and after the deadline no round starts, though
+    one timed round always runs.
     """
     if calls < 1 or not deadline_s > 0:
         raise ValueError(f"probe needs calls >= 1 and a positive deadline, got {calls}, "
                          f"{deadline_s}")
-    best_ms, counts = {}, {}
+    until = clock() + deadline_s
     for precision in MEASURED:
-        until = clock() + deadline_s / len(MEASURED)
         run(precision)  # warm-up, untimed
-        times: list[float] = []
-        while len(times) < calls:
+    times: dict[str, list[float]] = {precision: [] for precision in MEASURED}
+    for round_index in range(calls):
+        order = MEASURED if round_index % 2 == 0 else MEASURED[::-1]
+        for precision in order:
             began = clock()
             run(precision)
-            ended = clock()
-            times.append(ended - began)
-            if ended >= until:
-                break
-        best_ms[precision] = 1e3 * min(times)
-        counts[precision] = len(times)
+            times[precision].append(clock() - began)
+        if clock() >= until:
+            break
+    best_ms = {precision: 1e3 * min(values) for precision, values in times.items()}
+    counts = {precision: len(values) for precision, values in times.items()}
     faster = best_ms["bf16"] < (1.0 - BF16_MIN_GAIN) * best_ms["fp32"]
-    return Probe("bf16" if faster else "fp32", best_ms, counts)
+    return Probe("bf16" if faster else "fp32", best_ms, counts,
+                 settled=min(counts.values()) == calls)
 
 
 def cache_dir() -> Path:
@@ -177,5 +184,7 @@ def choose(requested: str, architecture: Mapping | None,
     if cached is not None:
         return Choice(cached, "cached")
     result = probe(run)
-    write_cached(key, result)
-    return Choice(result.choice, "measured", result)
+    if result.settled:
+        write_cached(key, result)
+    # a probe its deadline cut short (a loaded machine) is this process's choice only
+    return Choice(result.choice, "measured" if result.settled else BUSY_SOURCE, result)
