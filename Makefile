@@ -42,8 +42,16 @@ ui: $(STAMP)
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --host 127.0.0.1 --port 5000 --workers 1
 
 # The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 25).
+# Each run draws a seed and prints it: `make fuzz FUZZ_SEED=<seed>` replays that run's inputs
+# (how a failure CI found is replayed, its clone gone). Locally, failing examples are also kept
+# in .hypothesis/ and tried first by the next run.
+FUZZ_SEED ?=
 fuzz: $(STAMP)
-	DEFONET_FUZZ=long $(BIN)/python -m pytest -q -s tests/test_fuzz_inputs.py
+	@seed="$(FUZZ_SEED)"; seed="$${seed:-$$($(BIN)/python -c 'import secrets; print(secrets.randbelow(2**32))')}"; \
+	echo "fuzz seed $$seed (replay: make fuzz FUZZ_SEED=$$seed)"; \
+	DEFONET_FUZZ=long $(BIN)/python -m pytest -q -s --hypothesis-seed="$$seed" \
+	  tests/test_fuzz_inputs.py \
+	  || { echo "fuzz campaign failed; replay it with: make fuzz FUZZ_SEED=$$seed"; exit 1; }
 
 # The long kill -9 campaign: 20 seeded kill points each for simulate, import, train and a sweep
 # (make test runs 1 of simulate and of import), two at a time.

@@ -8,9 +8,12 @@ text, a list, a mapping). The reader must either succeed or raise `UserError` wi
 message (what the entry points print as `<program>: error: …`); any other exception is a
 traceback a user would have seen. Nothing but the scratch copy may change.
 
-Profiles: `make test` runs a fast one (`DEFONET_FUZZ` unset: 25 inputs per target); `make
-fuzz` the long one (`DEFONET_FUZZ=long`: 1,000 per target). The counts a run tried are printed
-at the end of the session (`-s`) and the long run's are in the README.
+Profiles: `make test` runs a fast one (`DEFONET_FUZZ` unset: 25 inputs per target, the same
+ones every run); `make fuzz` the long one (`DEFONET_FUZZ=long`: 1,000 per target, drawn from the
+seed it prints, `--hypothesis-seed`). The counts a run tried are printed at the end of the
+session (`-s`) and the long run's are in the README. A failure replays: `make fuzz
+FUZZ_SEED=<seed>` draws the same inputs, the long run keeps failing examples in the project's
+`.hypothesis/` (tried first next time), and Hypothesis prints a `@reproduce_failure` blob.
 """
 
 from __future__ import annotations
@@ -30,13 +33,19 @@ import yaml
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from hypothesis.database import DirectoryBasedExampleDatabase  # noqa: E402
 
 from defonet.errors import UserError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LONG = os.environ.get("DEFONET_FUZZ") == "long"
 EXAMPLES = 1000 if LONG else 25
+# The fast profile keeps no database (nothing written into the project by `make test`); the
+# long one keeps its failing examples under the project, wherever pytest is started from.
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=not LONG,
+                database=(DirectoryBasedExampleDatabase(str(ROOT / ".hypothesis" / "examples"))
+                          if LONG else None),
+                print_blob=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow, HealthCheck.data_too_large])
 TRIED: dict[str, int] = {}
@@ -340,10 +349,14 @@ def test_found_a_map_that_claims_billions_of_cells(tmp_path):
     from defonet.planning.terrain import load_terrain
 
     data = yaml.safe_load((ROOT / "conf" / "maps" / "paper_route.yaml").read_text())
-    data["size_m"] = [1e9, 1e9]
+    data["size_m"] = [1e5, 1e5]  # the longest sides allowed, at 0.1 m cells: 10^12 cells
     path = tmp_path / "map.yaml"
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(UserError, match="more than 4,000,000 cells"):
+        load_terrain(path)
+    data["size_m"] = [1e9, 1e9]
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(UserError, match=r"size_m .* in \(0, 100,000\] m"):
         load_terrain(path)
 
 
@@ -364,3 +377,42 @@ def test_found_grids_and_cameras_of_numbers_too_large_or_of_the_wrong_type():
     bad["fx"] = 10**400
     with pytest.raises(UserError, match="intrinsics"):
         PinholeCamera.from_dict(bad)
+
+
+def test_found_a_map_of_huge_finite_coordinates(tmp_path):
+    """1.8e307 is finite, but divided by a cell size it overflows to infinity: every map
+    coordinate is checked against the map's extent first, in one line naming the key."""
+    from defonet.planning.route import plan_route
+    from defonet.planning.terrain import load_terrain
+
+    huge = 1.797693134862316e307
+    original = yaml.safe_load((ROOT / "conf" / "maps" / "paper_route.yaml").read_text())
+    cases = [
+        ({"start_m": [huge, 0.5]}, r"start_m .* outside the map: x must be in \[0, 5\) m"),
+        ({"start_m": [-huge, 0.5]}, r"start_m .* outside the map"),
+        ({"goal_m": [4.5, -huge]}, r"goal_m .* y in \[0, 4\) m"),
+        ({"goal_m": [4.5, huge]}, r"goal_m .* outside the map"),
+        ({"cell_m": huge}, r"cell_m .* must be in \(0, 4\] m"),
+        ({"cell_m": 5e-324}, r"more than 4,000,000 cells"),
+        ({"size_m": [huge, 4.0]}, r"size_m .* in \(0, 100,000\] m"),
+        ({"size_m": [5.0, -huge]}, r"size_m .* in \(0, 100,000\] m"),
+    ]
+    for corner in range(4):
+        box = list(original["regions"][1]["box_m"])
+        box[corner] = huge if corner >= 2 else -huge
+        regions = copy.deepcopy(original["regions"])
+        regions[1]["box_m"] = box
+        cases.append(({"regions": regions},
+                      r"'foam_board' box_m .* x0 and x1 must be in \[0, 5\] m, y0 and y1 in "
+                      r"\[0, 4\] m"))
+    for number, (patch, message) in enumerate(cases):
+        path = tmp_path / f"map{number}.yaml"
+        path.write_text(yaml.safe_dump({**original, **patch}))
+        with pytest.raises(UserError, match=message) as info:
+            plan_route(load_terrain(path), lambda region, payload_kg: 0.0, payload_kg=0.0)
+        assert "\n" not in str(info.value)
+    # The last point inside the map still plans: the range ends where the cells do.
+    path = tmp_path / "edge.yaml"
+    path.write_text(yaml.safe_dump({**original, "goal_m": [4.999999, 0.5]}))
+    plan = plan_route(load_terrain(path), lambda region, payload_kg: 0.0, payload_kg=0.0)
+    assert plan.cells[-1] == (49, 5)

@@ -1,7 +1,8 @@
 """A 2-D grid map of the terrain a robot plans over (paper §IV-B).
 
 The map is a rectangle of square cells; everything is hard floor unless a region says otherwise.
-Regions are axis-aligned boxes in world metres (x, y), later regions painted over earlier ones:
+Regions are axis-aligned boxes in world metres (x, y) inside the map, later regions painted over
+earlier ones:
 
 ```yaml
 cell_m: 0.1                 # cell size
@@ -91,10 +92,14 @@ class TerrainMap:
     def cell_of(self, point_m) -> tuple[int, int]:
         """The cell containing a point (x, y) in metres."""
         x, y = (float(v) for v in point_m)
-        i, j = int(math.floor(x / self.cell_m)), int(math.floor(y / self.cell_m))
-        if not (0 <= i < self.shape[0] and 0 <= j < self.shape[1]):
-            raise UserError(f"point ({x:g}, {y:g}) m lies outside the {self.size_m} m map")
-        return i, j
+        # Compared before dividing: a huge x / cell_m is infinite, and int() of it a crash.
+        (x_m, y_m) = self.size_m
+        if not (0 <= x < x_m and 0 <= y < y_m):
+            raise UserError(f"point ({x:g}, {y:g}) m lies outside the map: x must be in "
+                            f"[0, {x_m:g}) m and y in [0, {y_m:g}) m")
+        # min(): x just below the extent may round up to the next cell on division.
+        return (min(int(math.floor(x / self.cell_m)), self.shape[0] - 1),
+                min(int(math.floor(y / self.cell_m)), self.shape[1] - 1))
 
     def centre_m(self, cell) -> tuple[float, float]:
         return ((cell[0] + 0.5) * self.cell_m, (cell[1] + 0.5) * self.cell_m)
@@ -112,6 +117,9 @@ class TerrainMap:
 
 #: A 2 km square at 1 m cells, or a 20 m room at 1 cm: beyond this a map is a typo, not a map.
 MAX_MAP_CELLS = 4_000_000
+#: The longest side a map may have: far beyond any room or yard a robot plans over, and small
+#: enough that no sum of cell lengths or travel times along a route can overflow.
+MAX_MAP_SIDE_M = 100_000.0
 
 
 def _pair(value, what: str) -> tuple[float, float]:
@@ -137,7 +145,8 @@ def _positive(value, what: str) -> float:
 _REGION_KEYS = {"name", "kind", "box_m", "material", "thickness_m", "speed_m_s", "span_axis"}
 
 
-def region_from_dict(data: dict, number: int) -> Region:
+def region_from_dict(data: dict, number: int, size_m: tuple[float, float]) -> Region:
+    """One region of a map whose extent is `size_m` (its box must lie inside it)."""
     if not isinstance(data, dict):
         raise UserError(f"map: regions[{number}] must be a mapping, got {data!r}")
     name = str(data.get("name", f"region{number}"))
@@ -149,6 +158,10 @@ def region_from_dict(data: dict, number: int) -> Region:
         raise UserError(f"map: region {name!r} needs box_m: [x0, y0, x1, y1], got {box!r}")
     lower = _pair(box[:2], f"region {name!r} box_m")
     upper = _pair(box[2:], f"region {name!r} box_m")
+    x_m, y_m = size_m
+    if not all(0 <= x <= x_m and 0 <= y <= y_m for x, y in (lower, upper)):
+        raise UserError(f"map: region {name!r} box_m {list(box)} leaves the map: x0 and x1 must "
+                        f"be in [0, {x_m:g}] m, y0 and y1 in [0, {y_m:g}] m (size_m)")
     if not (upper[0] > lower[0] and upper[1] > lower[1]):
         raise UserError(f"map: region {name!r} box_m {list(box)} is empty (need x1 > x0, y1 > y0)")
     material = data.get("material")
@@ -189,8 +202,14 @@ def terrain_from_dict(data: dict) -> TerrainMap:
     for key in ("cell_m", "size_m", "start_m", "goal_m"):
         if key not in data:
             raise UserError(f"map: missing key {key!r}")
-    cell_m = _positive(data["cell_m"], "cell_m")
     size = _pair(data["size_m"], "size_m")
+    if not all(0 < side <= MAX_MAP_SIDE_M for side in size):
+        raise UserError(f"map: size_m {list(size)} must be two lengths in (0, "
+                        f"{MAX_MAP_SIDE_M:,.0f}] m")
+    cell_m = _positive(data["cell_m"], "cell_m")
+    if cell_m > min(size):
+        raise UserError(f"map: cell_m {cell_m:g} must be in (0, {min(size):g}] m, the shorter "
+                        f"side of size_m {list(size)}")
     cells = (size[0] / cell_m, size[1] / cell_m)
     if not (math.isfinite(cells[0] * cells[1]) and cells[0] * cells[1] <= MAX_MAP_CELLS):
         raise UserError(f"map: size_m {list(size)} at cell_m {cell_m} is more than "
@@ -201,16 +220,23 @@ def terrain_from_dict(data: dict) -> TerrainMap:
     listed = data.get("regions") or []
     if not isinstance(listed, list):
         raise UserError(f"map: regions must be a list of mappings, got {type(listed).__name__}")
-    regions = tuple(region_from_dict(r, n) for n, r in enumerate(listed))
+    regions = tuple(region_from_dict(r, n, size) for n, r in enumerate(listed))
     names = [r.name for r in regions]
     if len(set(names)) != len(names):
         raise UserError(f"map: region names must be unique, got {names}")
+    extent_m = (shape[0] * cell_m, shape[1] * cell_m)
+    points = {what: _pair(data[what], what) for what in ("start_m", "goal_m")}
+    for what, (x, y) in points.items():
+        # Checked before any cell index is computed from it (x / cell_m can overflow).
+        if not (0 <= x < extent_m[0] and 0 <= y < extent_m[1]):
+            raise UserError(f"map: {what} {[x, y]} lies outside the map: x must be in "
+                            f"[0, {extent_m[0]:g}) m and y in [0, {extent_m[1]:g}) m")
     terrain = TerrainMap(
         cell_m=cell_m, shape=shape, speed_m_s=_positive(data.get("speed_m_s", 0.3), "speed_m_s"),
-        start_m=_pair(data["start_m"], "start_m"), goal_m=_pair(data["goal_m"], "goal_m"),
+        start_m=points["start_m"], goal_m=points["goal_m"],
         regions=regions, labels=paint_labels(shape, cell_m, regions),
     )
-    for what, point in (("start_m", terrain.start_m), ("goal_m", terrain.goal_m)):
+    for what, point in points.items():
         region = terrain.region_at(terrain.cell_of(point))
         if region is not None and region.kind == "wall":
             raise UserError(f"map: {what} {list(point)} lies inside wall {region.name!r}")
