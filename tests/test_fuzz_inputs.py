@@ -416,3 +416,35 @@ def test_found_a_map_of_huge_finite_coordinates(tmp_path):
     path.write_text(yaml.safe_dump({**original, "goal_m": [4.999999, 0.5]}))
     plan = plan_route(load_terrain(path), lambda region, payload_kg: 0.0, payload_kg=0.0)
     assert plan.cells[-1] == (49, 5)
+
+
+def test_found_cameras_and_grids_of_huge_finite_numbers():
+    """Finite values that overflow once a pixel or a point is divided by them: each is refused
+    in one line naming the key and its range, before any image or voxel index is computed."""
+    from defonet.geometry.camera import PinholeCamera
+    from defonet.geometry.grid import GridSpec
+    from predictor_support import camera
+
+    huge = 1.797693134862316e307
+    for key, value, message in [
+        ("fx", huge, r"camera\.fx .* in \[0\.01, 1e\+07\] px"),
+        ("fy", 1e-308, r"camera\.fy .* in \[0\.01, 1e\+07\] px"),
+        ("fx", float("inf"), r"camera\.fx"),
+        ("cx", huge, r"camera\.cx must be in \[-\d+, \d+\] px"),
+        ("cy", float("nan"), r"camera\.cy must be in"),
+        ("width_px", 1e12, r"camera\.width_px must be an integer in \[1, 16384\] px"),
+        ("height_px", 10**30, r"camera\.height_px must be an integer in \[1, 16384\] px"),
+    ]:
+        bad = camera().to_dict()
+        bad[key] = value
+        with pytest.raises(UserError, match=message) as info:
+            PinholeCamera.from_dict(bad)
+        assert "\n" not in str(info.value)
+    for spec, message in [
+        ({"origin_m": [huge, 0.0, 0.0], "pitch_m": 0.01}, r"grid\.origin_m .* outside \[-1e\+06"),
+        ({"origin_m": [0.0, -huge, 0.0], "pitch_m": 0.01}, r"grid\.origin_m"),
+        ({"origin_m": [0.0, 0.0, 0.0], "pitch_m": huge}, r"grid\.pitch_m must be in \[1e-09, "),
+        ({"origin_m": [0.0, 0.0, 0.0], "pitch_m": 1e-300}, r"grid\.pitch_m must be in \[1e-09, "),
+    ]:
+        with pytest.raises(UserError, match=message):
+            GridSpec.from_dict({"resolution": 8, **spec})

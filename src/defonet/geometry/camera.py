@@ -19,6 +19,12 @@ from defonet.filekinds import load_user_yaml
 KINECT_FOCAL_PX_AT_640 = 525.0
 KINECT_WIDTH_PX = 640
 KINECT_HEIGHT_PX = 480
+#: Beyond any depth sensor's frame: a bigger image side is a typo (and an array of terabytes).
+MAX_IMAGE_SIDE_PX = 16_384
+#: Focal lengths a real lens gives on such a frame (0.01 px: a field of view near 180°). Inside
+#: this range, and with the principal point near the image, a pixel's ray (u − cx)/fx stays a
+#: modest number: no overflow to infinity on back-projection.
+FOCAL_RANGE_PX = (0.01, 1e7)
 
 
 def look_at_world_from_camera(position_m, target_m, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -51,14 +57,30 @@ class PinholeCamera:
     def __post_init__(self) -> None:
         for name in ("width_px", "height_px"):
             value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ConfigError(f"camera.{name} must be a positive integer, got {value!r}")
+            try:
+                whole = int(value) == value
+            except (TypeError, ValueError, OverflowError):
+                whole = False
+            if not whole or not 1 <= value <= MAX_IMAGE_SIDE_PX:
+                raise ConfigError(f"camera.{name} must be an integer in [1, "
+                                  f"{MAX_IMAGE_SIDE_PX}] px, got {value!r}")
             setattr(self, name, int(value))
-        for name in ("fx", "fy"):
-            if not float(getattr(self, name)) > 0:
-                raise ConfigError(f"camera.{name} must be positive, got {getattr(self, name)!r}")
         for name in ("fx", "fy", "cx", "cy"):
-            setattr(self, name, float(getattr(self, name)))
+            try:
+                setattr(self, name, float(getattr(self, name)))
+            except (TypeError, ValueError, OverflowError):
+                raise ConfigError(f"camera.{name} must be a number, got "
+                                  f"{getattr(self, name)!r}") from None
+        low, high = FOCAL_RANGE_PX
+        for name in ("fx", "fy"):
+            if not low <= getattr(self, name) <= high:
+                raise ConfigError(f"camera.{name} must be positive, in [{low:g}, {high:g}] px, "
+                                  f"got {getattr(self, name)!r}")
+        # The principal point may lie off the image, by at most one image side.
+        for name, side in (("cx", self.width_px), ("cy", self.height_px)):
+            if not -side <= getattr(self, name) <= 2 * side:
+                raise ConfigError(f"camera.{name} must be in [{-side}, {2 * side}] px (within "
+                                  f"one image side of the image), got {getattr(self, name)!r}")
         pose = np.asarray(self.world_from_camera, dtype=float)
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise ConfigError("camera.world_from_camera must be a finite 4x4 matrix")

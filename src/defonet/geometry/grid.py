@@ -16,6 +16,11 @@ from defonet.errors import UserError
 
 #: Beyond this a grid's float arrays pass half a gigabyte each: a typo, not a grid.
 MAX_RESOLUTION = 512
+#: A grid lies within this distance of the world origin on every axis, with voxels of at least
+#: PITCH_MIN_M: any point's voxel coordinate in that range stays below 2^53 (exact in float64,
+#: safe to cast to int64), so finite numbers never overflow into a voxel index.
+MAX_GRID_COORD_M = 1e6
+PITCH_MIN_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -36,9 +41,18 @@ class GridSpec:
             raise UserError(f"grid.resolution must be an integer in [2, {MAX_RESOLUTION}], "
                             f"got {self.resolution!r}")
         if not (pitch_m > 0 and math.isfinite(pitch_m)):
-            raise UserError(f"grid.pitch_m must be positive, got {self.pitch_m!r}")
+            raise UserError(f"grid.pitch_m must be positive and finite, got {self.pitch_m!r}")
+        if not PITCH_MIN_M <= pitch_m <= 2 * MAX_GRID_COORD_M / resolution:
+            raise UserError(f"grid.pitch_m must be in [{PITCH_MIN_M:g}, "
+                            f"{2 * MAX_GRID_COORD_M / resolution:g}] m at resolution "
+                            f"{resolution}, got {self.pitch_m!r}")
         if len(origin_m) != 3 or not all(math.isfinite(v) for v in origin_m):
             raise UserError(f"grid.origin_m must be 3 finite values, got {self.origin_m!r}")
+        extent_m = resolution * pitch_m
+        if not all(-MAX_GRID_COORD_M <= v and v + extent_m <= MAX_GRID_COORD_M
+                   for v in origin_m):
+            raise UserError(f"grid.origin_m {list(origin_m)} puts the grid ({extent_m:g} m a "
+                            f"side) outside [{-MAX_GRID_COORD_M:g}, {MAX_GRID_COORD_M:g}] m")
         object.__setattr__(self, "resolution", resolution)
         object.__setattr__(self, "origin_m", origin_m)
         object.__setattr__(self, "pitch_m", pitch_m)

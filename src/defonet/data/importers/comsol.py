@@ -171,13 +171,18 @@ def read_comsol_export(path: str | Path, options: ComsolOptions | None = None) -
         )
     pitch = float(np.mean(pitches))
     first = np.array([a[0] for a in axes])
+    # The grid's range is checked before coordinates become voxel indices (finite coordinates
+    # far out, or a pitch far below a nanometre, would not fit an index).
+    try:
+        grid = GridSpec(resolution, tuple(first - pitch / 2), pitch)
+    except UserError as exc:
+        raise DataError(f"{path}: {exc}") from None
     ijk = np.rint((xyz - first) / pitch).astype(np.int64)
     flat = np.ravel_multi_index(ijk.T, (resolution,) * 3)
     if np.unique(flat).size != flat.size:
         raise DataError(f"{path}: some grid points appear twice")
     occupancy = np.zeros((values.shape[1], resolution**3), dtype=bool)
     occupancy[:, flat] = ~np.isnan(values.T)
-    grid = GridSpec(resolution, tuple(first - pitch / 2), pitch)
     return ComsolExport(
         grid,
         occupancy.reshape((-1,) + (resolution,) * 3),
