@@ -298,6 +298,19 @@ CASES: list[Case] = [
          ("route", "--map", "{fx}/nowhere.yaml"), r"nowhere\.yaml"),
     Case("route map that is a NumPy array", "cli", "defonet",
          ("route", "--map", "{fx}/depth.npy"), r"depth\.npy is a NumPy \.npy array"),
+    # A finite coordinate so large that dividing it by the cell size overflows (fuzzing found
+    # the start one): each is refused against the map's extent, naming the key.
+    Case("route map start far outside (huge finite x)", "cli", "defonet",
+         ("route", "--map", "{fx}/map_huge_start.yaml"), r"start_m .*x must be in \[0, 5\) m"),
+    Case("route map goal far outside (huge finite y)", "cli", "defonet",
+         ("route", "--map", "{fx}/map_huge_goal.yaml"), r"goal_m .*y in \[0, 4\) m"),
+    Case("route map region box corner far outside", "cli", "defonet",
+         ("route", "--map", "{fx}/map_huge_box.yaml"),
+         r"'foam_board' box_m .*x0 and x1 must be in \[0, 5\] m"),
+    Case("route map cell size huge", "cli", "defonet",
+         ("route", "--map", "{fx}/map_huge_cell.yaml"), r"cell_m .*must be in \(0, 4\] m"),
+    Case("route map size huge", "cli", "defonet",
+         ("route", "--map", "{fx}/map_huge_size.yaml"), r"size_m .*\(0, 100,000\] m"),
     Case("JSON output into a folder", "cli", "defonet",
          ("assess-bridge", "--material", "plywood", "--length-m", "0.6", "--width-m", "0.3",
           "--thickness-m", "0.006", "--json", "{fx}"), r"output|folder"),
@@ -512,6 +525,14 @@ def build_fixtures(fx: Path) -> None:
     (fx / "camera.yaml").write_text(yaml.safe_dump(camera.to_dict()))
     (fx / "earlier.md").write_text("# an earlier report\n")  # an output never overwritten
     shutil.copy(ROOT / "conf" / "maps" / "paper_route.yaml", fx / "map.yaml")
+    huge = 1.797693134862316e307  # finite; over a 0.1 m cell it is infinite
+    paper = yaml.safe_load((fx / "map.yaml").read_text())
+    foam = [dict(r, box_m=[2.0, 0.0, huge, 1.0]) if r["name"] == "foam_board" else r
+            for r in paper["regions"]]
+    for name, patch in {"start": {"start_m": [huge, 0.5]}, "goal": {"goal_m": [4.5, -huge]},
+                        "box": {"regions": foam}, "cell": {"cell_m": huge},
+                        "size": {"size_m": [huge, 4.0]}}.items():
+        (fx / f"map_huge_{name}.yaml").write_text(yaml.safe_dump({**paper, **patch}))
     depth = render_depth(scene.undeformed_mesh(), camera).astype(np.float32)
     assert np.isfinite(depth).any(), "the fixture camera must see the bridge"
     np.save(fx / "depth.npy", depth)
