@@ -53,6 +53,7 @@ stages:
         python src/train.py +experiment=${item.experiment} profile=${profile}
         experiment_name=${key} loss=autoencoder seed=${seed}
         trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
+        paths.model_dir=models/${key} logger.move_best_alias=true
       deps:
         - src/train.py
         - src/defonet/data
@@ -86,6 +87,7 @@ stages:
         experiment_name=${key} loss=${item.loss} seed=${seed}
         init_from=models/${item.init_from}/generator.pt
         trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
+        paths.model_dir=models/${key} logger.move_best_alias=true
       deps:
         - src/train.py
         - src/defonet/data
@@ -117,6 +119,7 @@ stages:
       cmd: >-
         python src/evaluate.py +experiment=${key} profile=${profile}
         evaluate.training_report_dir=reports/training ${item.overrides}
+        paths.model_dir=models/${key} evaluate.out_dir=reports/eval/${key}
       deps:
         - src/evaluate.py
         - src/defonet/evaluation
