@@ -52,6 +52,7 @@ stages:
         python src/train.py +experiment=${item.experiment} profile=${profile}
         experiment_name=${key} loss=${item.loss} seed=${seed}
         trainer.max_epochs=${item.max_epochs} ${item.overrides}
+        paths.model_dir=models/${key} logger.move_best_alias=true
       deps:
         - src/train.py
         - src/defonet/data
@@ -82,6 +83,7 @@ stages:
       cmd: >-
         python src/evaluate.py +experiment=${key} profile=${profile}
         ${item.overrides}
+        paths.model_dir=models/${key} evaluate.out_dir=reports/eval/${key}
       deps:
         - src/evaluate.py
         - src/defonet/evaluation

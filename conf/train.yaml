@@ -3,6 +3,8 @@
 # `--help` lists the groups, `--cfg job` prints the composed config, `-m seed=0,1,2` runs each.
 # `profile` picks the hardware profile (cpu: the slim model, batch 2 — what `make repro` trains;
 # gpu: the paper-size model), so a hand run and the pipeline train the same model.
+# A hand run trains into a folder of its own, outputs/<experiment>/<date>/<time> (`run_dir`,
+# below); resume one by naming it: `paths.model_dir=outputs/bridge/<date>/<time> ckpt_path=last`.
 # The condition encoding defaults to `hat` (conf/condition/hat.yaml says why); the paper's is
 # `condition=binary`, the authors' code's `condition=continuous`.
 defaults:
@@ -21,8 +23,9 @@ defaults:
 experiment_name: default
 scenario: ${experiment_name}
 seed: 0
-# null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included);
-# or a path to a Lightning .ckpt.
+# null = fresh start; "last" = resume <model_dir>/lightning/last.ckpt (optimiser state included;
+# a hand run's model_dir is a new folder, so name the run's: paths.model_dir=outputs/…); or a path
+# to a Lightning .ckpt.
 ckpt_path: null
 # A fresh training (ckpt_path null) refuses a model_dir that already holds a generator.pt
 # unless this is true: a forgotten ckpt_path=last must not overwrite a trained model.
@@ -48,5 +51,13 @@ calibration:
 # An input / prediction / target image goes to MLflow every N epochs (0 = never).
 image_every_n_epochs: 5
 
+# Where a run started by hand writes: a folder of its own per run (Hydra's run-dir convention,
+# the experiment in front so outputs/bridge/ lists bridge's runs; the entry script makes it, and
+# <time>-1 when a run of the same second holds it). A -m multirun puts each job in
+# <sweep_dir>/<its overrides>. The pipeline names its DVC-tracked folders instead
+# (paths.model_dir=models/<name>), so only DVC stages write there.
+run_dir: outputs/${experiment_name}/${now:%Y-%m-%d}/${now:%H-%M-%S}
+sweep_dir: multirun/${experiment_name}/${now:%Y-%m-%d}/${now:%H-%M-%S}
+
 paths:
-  model_dir: models/${experiment_name}
+  model_dir: ${run_dir}

@@ -3,6 +3,7 @@ before any work starts."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +23,9 @@ def test_every_experiment_composes_and_validates(experiment):
     cfg = compose("train", [f"+experiment={experiment}"])
     validate_config(cfg)
     assert cfg.experiment_name == experiment
-    assert cfg.paths.model_dir == f"models/{experiment}"
+    # By hand a run folder of its own (the pipeline names models/<name>: dvc.yaml).
+    assert re.fullmatch(rf"outputs/{experiment}/\d{{4}}-\d\d-\d\d/\d\d-\d\d-\d\d",
+                        cfg.paths.model_dir), cfg.paths.model_dir
     assert cfg.logger.experiment_name == f"defonet-{experiment}"
     assert cfg.model.name == "slim" and cfg.trainer.accelerator == "cpu"  # profile=cpu
     assert cfg.data.path.endswith(experiment)
@@ -71,8 +74,11 @@ def test_a_hand_run_trains_what_the_pipeline_trains():
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     for experiment in ("bridge", "foam", "generalisation"):
-        by_hand = compose("train", [f"+experiment={experiment}"])
-        pipeline = compose("train", [f"+experiment={experiment}", f"profile={params['profile']}"])
+        # The same run folders for both (their defaults name the second the config composed in).
+        folders = ["run_dir=here", "sweep_dir=there"]
+        by_hand = compose("train", [f"+experiment={experiment}", *folders])
+        pipeline = compose("train", [f"+experiment={experiment}", f"profile={params['profile']}",
+                                     *folders])
         assert by_hand == pipeline
         assert by_hand.model.name == "slim" and by_hand.data.batch_size == 2
         assert by_hand.trainer.accelerator == "cpu"
@@ -83,7 +89,7 @@ def test_a_hand_run_trains_what_the_pipeline_trains():
 def test_autoencoder_baseline_keeps_scenario_and_has_its_own_folder():
     cfg = compose("train", ["+experiment=foam", "loss=autoencoder", "experiment_name=foam_ae"])
     assert cfg.loss.beta == 1.0
-    assert cfg.paths.model_dir == "models/foam_ae"
+    assert cfg.paths.model_dir.startswith("outputs/foam_ae/")
     assert cfg.logger.experiment_name == "defonet-foam"
     assert cfg.data.path.endswith("foam")
 

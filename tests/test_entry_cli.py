@@ -77,9 +77,11 @@ def test_cfg_job_prints_the_model_a_hand_run_trains():
     assert cfg["data"]["path"] == "data/datasets/generalisation"
     assert "hydra" not in cfg
     # Unresolved by default, as Hydra prints it; --resolve resolves; -p selects one node.
-    assert cfg["paths"]["model_dir"] == "models/${experiment_name}"
-    paths = run_script("train", "+experiment=foam", "--cfg", "job", "--resolve", "-p", "paths")
-    assert yaml.safe_load(paths.stdout.split("\n", 1)[1]) == {"model_dir": "models/foam"}
+    assert cfg["paths"]["model_dir"] == "${run_dir}"
+    assert cfg["run_dir"] == "outputs/${experiment_name}/${now:%Y-%m-%d}/${now:%H-%M-%S}"
+    paths = run_script("train", "+experiment=foam", "run_dir=outputs/foam/mine", "--cfg", "job",
+                       "--resolve", "-p", "paths")
+    assert yaml.safe_load(paths.stdout.split("\n", 1)[1]) == {"model_dir": "outputs/foam/mine"}
 
 
 def test_cfg_hydra_and_all_hold_hydra_s_node_with_the_group_choices():
@@ -131,17 +133,25 @@ def test_multirun_expands_like_hydra_s_basic_sweeper():
         parse_args(["--info", "everything"], "train")
 
 
-def test_multirun_trains_one_model_per_seed_in_its_own_folder(tmp_path):
+def _hand_overrides(dataset, work: Path, *extra: str) -> list[str]:
+    """The tiny training with its model folder left to the run (no paths.model_dir)."""
+    return [o for o in tiny_train_overrides(dataset, work, *extra)
+            if not o.startswith("paths.model_dir=")]
+
+
+def test_multirun_trains_one_model_per_seed_in_its_own_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # run and sweep folders are relative to where a run starts
     dataset = make_dataset(tmp_path / "data")
-    overrides = tiny_train_overrides(dataset, tmp_path, "trainer.max_epochs=1", "logger=none")
+    overrides = _hand_overrides(dataset, tmp_path, "trainer.max_epochs=1", "logger=none")
     assert script_main("train")(["-m", *overrides, "seed=0,1"]) == 0
-    root = tmp_path / "model-multirun"
+    # Hydra's sweep dir, multirun/<experiment>/<date>/<time>, one sub-folder per job.
+    (root,) = (tmp_path / "multirun" / "bridge").glob("*/*")
     for seed in (0, 1):
         job = root / f"seed={seed}"
         assert (job / "generator.pt").is_file()
         saved = yaml.safe_load((job / "train_config.yaml").read_text())
-        assert saved["seed"] == seed and saved["paths"]["model_dir"] == str(job)
-    assert not (tmp_path / "model").exists()  # the single-run folder is left alone
+        assert saved["seed"] == seed and saved["paths"]["model_dir"] == str(job.relative_to(tmp_path))
+    assert not (tmp_path / "outputs").exists()  # no single-run folder besides
     index = yaml.safe_load((root / "multirun.yaml").read_text())
     assert [job["dirname"] for job in index["jobs"]] == ["seed=0", "seed=1"]
     # The generators differ: each job trained from its own seed.
@@ -149,9 +159,19 @@ def test_multirun_trains_one_model_per_seed_in_its_own_folder(tmp_path):
     assert first != second
 
 
-def test_a_bad_value_in_any_multirun_job_stops_before_the_first_trains(tmp_path):
+def test_a_bad_value_in_any_multirun_job_stops_before_the_first_trains(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     dataset = make_dataset(tmp_path / "data", n_train=4, n_val=2)
-    overrides = tiny_train_overrides(dataset, tmp_path, "trainer.max_epochs=1", "logger=none")
+    overrides = _hand_overrides(dataset, tmp_path, "trainer.max_epochs=1", "logger=none")
     with pytest.raises(ConfigError):
         script_main("train")(["-m", *overrides, "model=slim,nope"])
-    assert not (tmp_path / "model-multirun").exists()
+    assert not (tmp_path / "multirun").exists()  # the sweep folder made for it is gone again
+
+
+def test_a_multirun_into_one_named_folder_is_refused_before_any_job(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    dataset = make_dataset(tmp_path / "data", n_train=4, n_val=2)
+    overrides = tiny_train_overrides(dataset, tmp_path, "logger=none")  # names paths.model_dir
+    with pytest.raises(ConfigError, match=r"paths.model_dir=.*jobs 1 and 2 .*both write"):
+        script_main("train")(["-m", *overrides, "seed=0,1"])
+    assert not (tmp_path / "model").exists() and not (tmp_path / "multirun").exists()

@@ -262,9 +262,13 @@ def test_evaluate_config_reads_what_training_wrote(monkeypatch):
     train = compose("train", ["+experiment=bridge"])
     evaluate = compose("evaluate", ["+experiment=bridge"])
     assert evaluate.data.path == train.data.path
-    assert evaluate.evaluate.checkpoint == f"{train.paths.model_dir}/generator.pt"
+    # By hand it scores the pipeline's model and writes its report into a folder of its own.
+    assert evaluate.evaluate.checkpoint == "models/bridge/generator.pt"
     assert evaluate.evaluate.autoencoder_checkpoint == "models/bridge_ae/generator.pt"
-    assert evaluate.evaluate.out_dir == "reports/eval/bridge"
+    assert evaluate.evaluate.out_dir == evaluate.run_dir
+    assert evaluate.run_dir.startswith("outputs/bridge/")
+    handrun = compose("evaluate", ["+experiment=bridge", "paths.model_dir=outputs/bridge/x"])
+    assert handrun.evaluate.checkpoint == "outputs/bridge/x/generator.pt"
     # A profile composes into evaluation exactly as into training (same model to load).
     gpu = compose("evaluate", ["+experiment=bridge", "profile=gpu"])
     assert gpu.model == compose("train", ["+experiment=bridge", "profile=gpu"]).model

@@ -34,7 +34,8 @@ def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path
     for seed in (0, 1):
         cfg = compose("train", tiny_train_overrides(
             dataset, tmp_path, "trainer.max_epochs=1", f"seed={seed}",
-            f"paths.model_dir={tmp_path / f'model{seed}'}", f"logger.tracking_uri={store}"))
+            f"paths.model_dir={tmp_path / f'model{seed}'}", f"logger.tracking_uri={store}",
+            "logger.move_best_alias=true"))
         results.append(train(cfg))
     client = MlflowClient(store)
     versions = sorted(client.search_model_versions("name='defonet-bridge'"),
@@ -65,7 +66,7 @@ def test_predict_cli_takes_a_model_uri_like_a_file(tmp_path, store, capsys):
     checkpoint = tiny_checkpoint(tmp_path / "generator.pt")
     run_id = _empty_run(store)
     registered = log_and_register(store, run_id, checkpoint, "bridge",
-                                  "val/deflection_error_vox", "min", 0.5)
+                                  "val/deflection_error_vox", "min", 0.5, move_best=True)
     assert registered.best and registered.version == "1"
 
     def predict(source, out):
@@ -84,12 +85,35 @@ def test_predict_cli_takes_a_model_uri_like_a_file(tmp_path, store, capsys):
             k: v for k, v in by_file.items() if k not in ("checkpoint", "timings_ms")}
 
 
+def test_a_version_not_allowed_to_move_best_leaves_it_even_when_better(tmp_path, store):
+    """A hand run (logger.move_best_alias=false) registers its version beside the pipeline's;
+    `@best` stays on the pipeline's model until a training that may move it beats it."""
+    checkpoint = tiny_checkpoint(tmp_path / "generator.pt")
+
+    def register(value, move_best):
+        return log_and_register(store, _empty_run(store), checkpoint, "bridge",
+                                "val/deflection_error_vox", "min", value, move_best=move_best)
+
+    pipeline = register(0.5, True)
+    hand = register(0.1, False)  # better than the pipeline's, by the monitor
+    client = MlflowClient(store)
+    assert hand.version == "2" and hand.beat_best and not hand.best
+
+    def best():
+        return str(client.get_model_version_by_alias("defonet-bridge", BEST_ALIAS).version)
+
+    assert best() == pipeline.version
+    asked = register(0.1, True)
+    assert asked.best
+    assert best() == asked.version
+
+
 @pytest.mark.parametrize("uri", ["models:/defonet-nope/latest", "models:/defonet-bridge/7",
                                  "runs:/0123456789abcdef"])
 def test_an_unknown_model_uri_is_one_line(tmp_path, store, capsys, uri):
     png, cam = write_view(tmp_path)
     log_and_register(store, _empty_run(store), tiny_checkpoint(tmp_path / "generator.pt"),
-                     "bridge", "val/deflection_error_vox", "min", 0.5)
+                     "bridge", "val/deflection_error_vox", "min", 0.5, move_best=True)
     capsys.readouterr()  # the set-up's own output
     code, out, err = run_cli(["predict", "--checkpoint", uri, "--depth", png, "--camera", cam,
                               "--material", "plywood", "--payload-kg", "5",

@@ -9,6 +9,10 @@ run_name: ${experiment_name}
 # Log the exported generator.pt as an MLflow model (pyfunc, with its signature) and register it
 # as a new version of `defonet-<scenario>`; the alias `best` follows the best validation value.
 register_model: true
+# Whether this training may take the `best` alias (when it beats the holder): the pipeline's
+# trainings pass true (dvc.yaml), so `models:/defonet-<name>@best` is a model DVC tracks; a hand
+# run registers its version beside them and leaves the alias, unless asked with true here.
+move_best_alias: false
 # A tracking server over HTTP (tracking_uri: http://host:5000). A request that finds it down is
 # tried again http_max_retries times, after waits of 0, 2, 4, 8 … × http_backoff_factor_s seconds
 # (+ up to 1 s jitter each), every try given http_timeout_s to answer: 5 / 2 / 30 ride out a

@@ -5,6 +5,7 @@ artifact_location: null
 experiment_name: null
 run_name: null
 register_model: false
+move_best_alias: false
 http_max_retries: null
 http_backoff_factor_s: null
 http_timeout_s: null

@@ -5,17 +5,26 @@
 first — `--help`, `--cfg job|hydra|all` (with `--package`, `--resolve`), `--info`, `-m` —
 while a mistake stays one line and a non-zero exit (`defonet.errors.run_guarded`).
 
+A run writes into a folder of its own, `run_dir` (conf/train.yaml: Hydra's run-dir convention,
+`outputs/<experiment>/<date>/<time>`), which this layer reserves before the job starts: a second
+run started in the same second gets `<time>-1`, and a run that stops before writing anything
+leaves no folder behind. Folders named on the command line (`paths.model_dir=models/bridge`, as
+the pipeline passes them) are used as they are.
+
 Multirun (`-m`) expands the sweep overrides as Hydra's basic sweeper does (comma lists,
-`range(...)`, `glob(...)` over a group's options) and runs the jobs one after another. Each job
-writes where its single run would, with `-multirun/<override_dirname>` appended to the script's
-output folders (e.g. `models/bridge-multirun/seed=1`), so jobs never overwrite each other nor
-a pipeline output; `<folder>-multirun/multirun.yaml` lists the jobs once all have finished.
+`range(...)`, `glob(...)` over a group's options) and runs the jobs one after another. Each job's
+`run_dir` is `<sweep_dir>/<override_dirname>` (e.g. `multirun/bridge/<date>/<time>/seed=1`: Hydra's
+sweep dir, with the swept overrides as the job's sub-folder, so a `-m` evaluation of the same
+sweep finds each job's model by name); `<sweep_dir>/multirun.yaml` lists the jobs once all have
+finished. An input folder that is such a sweep folder (`paths.model_dir=multirun/...` for
+`evaluate.py -m`) gives each job its own job's sub-folder.
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -41,9 +50,12 @@ class EntryPoint:
     program: str
     #: the script's module docstring
     doc: str
-    #: dotted config keys naming folders the script writes (or reads from its own earlier jobs):
-    #: multirun gives each job its own copy of these
+    #: dotted config keys naming folders the script writes; by default they lie in the run's
+    #: own folder (`run_dir`), which is then reserved for the run
     output_keys: tuple[str, ...] = ()
+    #: dotted config keys naming folders the script reads that a multirun of another script may
+    #: have written: one naming a sweep folder gives each job the job folder of its name
+    job_input_keys: tuple[str, ...] = ()
     #: groups a user adds with `+group=option` (absent from the root defaults list)
     appendable_groups: tuple[str, ...] = ()
 
@@ -152,7 +164,9 @@ def help_text(entry: EntryPoint, overrides: Sequence[str] = ()) -> str:
         lines.append(f"{group}: {options}")
     for group in entry.appendable_groups:
         lines.append(f"+{group}: {', '.join(groups.get(group, []))}  (add one with +{group}=NAME)")
-    lines += ["", "Any value composes too, e.g. seed=1 or ++new.key=value.", "",
+    lines += ["", "Any value composes too, e.g. seed=1 or ++new.key=value."]
+    lines += _where_it_writes(entry, overrides)
+    lines += ["",
               "== Flags ==",
               "-h, --help            this help",
               "--hydra-help          what the Hydra flags do here",
@@ -165,6 +179,35 @@ def help_text(entry: EntryPoint, overrides: Sequence[str] = ()) -> str:
     return "\n".join(lines)
 
 
+def _where_it_writes(entry: EntryPoint, overrides: Sequence[str]) -> list[str]:
+    """The folders the script writes and reads, as configured (unresolved: `${run_dir}`)."""
+    keys = (*entry.output_keys, *entry.job_input_keys)
+    if not keys:
+        return []
+    cfg = compose_unresolved(entry.config_name, overrides)
+    lines = ["", "== Folders =="]
+    run_dir, sweep_dir = _raw_value(cfg, RUN_DIR_KEY), _raw_value(cfg, SWEEP_DIR_KEY)
+    if run_dir is not None:
+        lines.append(f"{RUN_DIR_KEY}: {run_dir}  (this run's own; <time>-1, -2 … when a run of "
+                     "the same second holds it)")
+    if sweep_dir is not None:
+        lines.append(f"{SWEEP_DIR_KEY}: {sweep_dir}  (-m: each job in <{SWEEP_DIR_KEY}>/<its "
+                     "overrides>)")
+    for key in keys:
+        role = "reads" if key in entry.job_input_keys else "writes"
+        lines.append(f"{key}: {_raw_value(cfg, key)}  ({role})")
+    return lines
+
+
+def _raw_value(cfg: DictConfig, key: str) -> object:
+    """`key`'s value as written in the config (`${run_dir}`, not what it resolves to)."""
+    parent_key, _, leaf = key.rpartition(".")
+    parent = OmegaConf.select(cfg, parent_key, default=None) if parent_key else cfg
+    if not isinstance(parent, DictConfig) or leaf not in parent:
+        return None
+    return parent._get_node(leaf)._value()
+
+
 def hydra_help_text(entry: EntryPoint) -> str:
     return "\n".join([
         f"{entry.program}: Hydra's command line over its compose API (defonet.entry).",
@@ -174,7 +217,9 @@ def hydra_help_text(entry: EntryPoint) -> str:
         "-p PACKAGE prints one node of it (e.g. -p model); --resolve resolves ${...} first.",
         "--info prints the config search path and the option chosen in each group.",
         "-m expands comma lists (seed=0,1,2), range(0,3) and glob(*) (over a group's options) "
-        "into jobs run one after another; each job writes to <output folder>-multirun/<overrides>.",
+        "into jobs run one after another; each job writes into <sweep_dir>/<overrides>.",
+        "A run writes into a folder of its own (run_dir, see --help) unless its output folders "
+        "are named.",
         "Each run saves its composed config beside its outputs.",
     ])
 
@@ -274,30 +319,163 @@ def _safe_dirname(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:200]
 
 
-def _job_overrides(entry: EntryPoint, job: Job) -> list[str]:
-    """The job's overrides plus its own output folders (`<folder>-multirun/<dirname>`)."""
-    base = compose(entry.config_name, job.overrides)
+# --- run folders -------------------------------------------------------------------------------
+
+#: The config keys of a run's own folder and of a multirun's folder (conf/train.yaml).
+RUN_DIR_KEY = "run_dir"
+SWEEP_DIR_KEY = "sweep_dir"
+#: The index a multirun writes into its sweep folder once every job has finished.
+MULTIRUN_INDEX = "multirun.yaml"
+
+
+def _given(overrides: Sequence[str], key: str) -> bool:
+    """Whether the command line sets `key` itself (`key=…`, `+key=…`, `++key=…`)."""
+    return any(o.lstrip("+").split("=", 1)[0] == key for o in overrides)
+
+
+def _set(key: str, value: object) -> str:
+    return f"++{key}='{value}'"
+
+
+def _folder(cfg: DictConfig, key: str) -> Path | None:
+    value = OmegaConf.select(cfg, key, default=None)
+    return None if value is None or str(value) in ("", "???") else Path(str(value))
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    path, folder = Path(os.path.abspath(path)), Path(os.path.abspath(folder))
+    return path == folder or path.is_relative_to(folder)
+
+
+def _writes_into(entry: EntryPoint, cfg: DictConfig, folder: Path) -> bool:
+    """Whether one of the script's outputs lies in `folder` (none does when the command line
+    names them, as the pipeline does)."""
+    outputs = (_folder(cfg, key) for key in entry.output_keys)
+    return any(out is not None and _inside(out, folder) for out in outputs)
+
+
+@dataclass(frozen=True)
+class Reserved:
+    """A folder made for one run, with the parents made for it (innermost first)."""
+
+    folder: Path
+    made: tuple[Path, ...]
+
+    def release_if_empty(self) -> None:
+        """A run that stopped before writing leaves no folder behind."""
+        for path in (self.folder, *self.made):
+            try:
+                path.rmdir()
+            except OSError:  # not empty (something is in it): it and its parents stay
+                return
+
+
+def reserve_folder(template: Path, setting: str) -> Reserved:
+    """Make `template`, or `<template>-1`, `-2` … when a run started in the same second (the
+    templates name the second) holds it already; mkdir is atomic, so two runs never share one."""
+    made = []
+    parent = template.parent
+    while not parent.exists():
+        made.append(parent)
+        parent = parent.parent
+    try:
+        template.parent.mkdir(parents=True, exist_ok=True)
+        for number in itertools.count():
+            candidate = template if number == 0 else template.with_name(f"{template.name}-{number}")
+            try:
+                candidate.mkdir()
+            except FileExistsError:
+                continue
+            return Reserved(candidate, tuple(made))
+    except OSError as exc:
+        raise UserError(f"{setting}={template}: cannot make the run's folder "
+                        f"({exc.strerror or one_line(exc)})") from None
+    raise AssertionError("unreachable")  # pragma: no cover - count() never ends
+
+
+def compose_run(entry: EntryPoint, overrides: Sequence[str]) -> tuple[DictConfig, Reserved | None]:
+    """A single run's config; when its outputs go to its own folder (`run_dir`, not named on the
+    command line), that folder is reserved for it first."""
+    cfg = compose(entry.config_name, overrides)
+    run_dir = _folder(cfg, RUN_DIR_KEY)
+    if run_dir is None or _given(overrides, RUN_DIR_KEY) or not _writes_into(entry, cfg, run_dir):
+        return cfg, None
+    reserved = reserve_folder(run_dir, RUN_DIR_KEY)
+    if reserved.folder != run_dir:
+        cfg = compose(entry.config_name, [*overrides, _set(RUN_DIR_KEY, reserved.folder)])
+    return cfg, reserved
+
+
+# --- multirun jobs ------------------------------------------------------------------------------
+
+def _sweep_folder(entry: EntryPoint, jobs: list[Job],
+                  overrides: Sequence[str]) -> tuple[Path | None, Reserved | None]:
+    """The multirun's folder (`sweep_dir`, its time taken once for all jobs), reserved when the
+    jobs write into it; (None, None) for a config without one."""
+    first = compose(entry.config_name, jobs[0].overrides)
+    sweep = _folder(first, SWEEP_DIR_KEY)
+    run_dir = _folder(first, RUN_DIR_KEY)
+    if sweep is None or run_dir is None:
+        return None, None
+    if _given(overrides, SWEEP_DIR_KEY) or not _writes_into(entry, first, run_dir):
+        return sweep, None
+    reserved = reserve_folder(sweep, SWEEP_DIR_KEY)
+    return reserved.folder, reserved
+
+
+def _job_overrides(entry: EntryPoint, job: Job, sweep: Path | None) -> list[str]:
+    """The job's overrides plus its own folder: `run_dir=<sweep>/<dirname>`, and for an input
+    folder that is a sweep folder, that sweep's job of the same name. A config without a
+    `sweep_dir` gets `<folder>-multirun/<dirname>` for each of its output folders instead."""
     extra = []
-    for key in entry.output_keys:
-        value = OmegaConf.select(base, key, default=None)
-        if value is None or str(value) in ("", "???"):
+    if sweep is not None:
+        extra.append(_set(RUN_DIR_KEY, sweep / job.dirname))
+    base = compose(entry.config_name, [*job.overrides, *extra])
+    if sweep is None:
+        for key in entry.output_keys:
+            folder = _folder(base, key)
+            if folder is not None:
+                extra.append(_set(key, f"{str(folder).rstrip('/')}-multirun/{job.dirname}"))
+    for key in entry.job_input_keys:
+        folder = _folder(base, key)
+        if folder is None or not (folder / MULTIRUN_INDEX).is_file():
             continue
-        folder = f"{str(value).rstrip('/')}-multirun/{job.dirname}"
-        extra.append(f"++{key}='{folder}'")
+        if not (folder / job.dirname).is_dir():
+            raise ConfigError(f"{key}={folder}: that multirun has no job {job.dirname} "
+                              f"(its {MULTIRUN_INDEX} lists the jobs it ran)")
+        extra.append(_set(key, folder / job.dirname))
     return [*job.overrides, *extra]
 
 
-def _multirun_root(entry: EntryPoint, jobs: list[Job]) -> Path | None:
+def _require_distinct_outputs(entry: EntryPoint, composed: list[tuple[Job, DictConfig]]) -> None:
+    """Two jobs writing one folder would overwrite each other (a named output folder is the
+    same for every job): refused before any job runs."""
+    for key in entry.output_keys:
+        seen: dict[str, Job] = {}
+        for job, cfg in composed:
+            folder = _folder(cfg, key)
+            if folder is None:
+                continue
+            other = seen.setdefault(os.path.abspath(folder), job)
+            if other is not job:
+                raise ConfigError(f"{key}={folder}: jobs {other.number + 1} and {job.number + 1} "
+                                  f"of the multirun would both write there; leave {key} out "
+                                  f"(each job then writes into <{SWEEP_DIR_KEY}>/<its overrides>)")
+
+
+def _multirun_root(entry: EntryPoint, jobs: list[Job], sweep: Path | None) -> Path | None:
+    if sweep is not None:
+        return sweep
     if not entry.output_keys:
         return None
     first = compose(entry.config_name, jobs[0].overrides)
-    value = OmegaConf.select(first, entry.output_keys[-1], default=None)
-    return None if value in (None, "", "???") else Path(f"{str(value).rstrip('/')}-multirun")
+    value = _folder(first, entry.output_keys[-1])
+    return None if value is None else Path(f"{str(value).rstrip('/')}-multirun")
 
 
 def _write_multirun_index(root: Path | None, entry: EntryPoint, jobs: list[Job],
                           overrides: Sequence[str]) -> None:
-    """`<folder>-multirun/multirun.yaml`: the command and every job's folder and overrides."""
+    """`<sweep folder>/multirun.yaml`: the command and every job's folder and overrides."""
     if root is None:
         return
     from defonet.outputs import write_text_atomic
@@ -306,25 +484,37 @@ def _write_multirun_index(root: Path | None, entry: EntryPoint, jobs: list[Job],
              "jobs": [{"number": j.number, "dirname": j.dirname, "overrides": list(j.overrides)}
                       for j in jobs]}
     root.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(root / "multirun.yaml", OmegaConf.to_yaml(OmegaConf.create(index)))
+    write_text_atomic(root / MULTIRUN_INDEX, OmegaConf.to_yaml(OmegaConf.create(index)))
 
 
 def run_multirun(entry: EntryPoint, overrides: Sequence[str],
                  job_fn: Callable[[DictConfig], object]) -> list[object]:
     jobs = expand_multirun(overrides)
-    # Compose every job before running any, so a bad value in the last one costs no training.
-    composed = [(job, compose(entry.config_name, _job_overrides(entry, job))) for job in jobs]
-    results = []
-    for job, cfg in composed:
-        print(f"[multirun] job {job.number + 1}/{len(jobs)}: {' '.join(job.overrides)}",
+    sweep, reserved = _sweep_folder(entry, jobs, overrides)
+    try:
+        # Compose every job before running any, so a bad value in the last one costs no training.
+        composed = [(job, compose(entry.config_name, _job_overrides(entry, job, sweep)))
+                    for job in jobs]
+        _require_distinct_outputs(entry, composed)
+        results = []
+        for job, cfg in composed:
+            print(f"[multirun] job {job.number + 1}/{len(jobs)}: {' '.join(job.overrides)}",
+                  file=sys.stderr, flush=True)
+            try:
+                results.append(job_fn(cfg))
+            except UserError as exc:
+                raise UserError(f"job {job.number + 1}/{len(jobs)} ({job.dirname}): "
+                                f"{one_line(exc)}") from None
+        # Written once every job has finished, so the index only ever lists finished work.
+        root = _multirun_root(entry, jobs, sweep)
+        _write_multirun_index(root, entry, jobs, overrides)
+    except BaseException:
+        if reserved is not None:
+            reserved.release_if_empty()
+        raise
+    if root is not None:
+        print(f"[multirun] {len(jobs)} jobs in {root} ({MULTIRUN_INDEX} lists them)",
               file=sys.stderr, flush=True)
-        try:
-            results.append(job_fn(cfg))
-        except UserError as exc:
-            raise UserError(f"job {job.number + 1}/{len(jobs)} ({job.dirname}): "
-                            f"{one_line(exc)}") from None
-    # Written once every job has finished, so the index only ever lists finished work.
-    _write_multirun_index(_multirun_root(entry, jobs), entry, jobs, overrides)
     return results
 
 
@@ -357,4 +547,10 @@ def run_entry(entry: EntryPoint, argv: Sequence[str] | None,
         return []
     if args.multirun:
         return run_multirun(entry, args.overrides, job_fn)
-    return [job_fn(compose(entry.config_name, args.overrides))]
+    cfg, reserved = compose_run(entry, args.overrides)
+    try:
+        return [job_fn(cfg)]
+    except BaseException:
+        if reserved is not None:
+            reserved.release_if_empty()
+        raise

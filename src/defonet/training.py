@@ -151,7 +151,10 @@ def _resume_path(cfg: DictConfig, model_dir: Path) -> Path | None:
         return None
     path = lightning_checkpoints(model_dir)[1] if value == "last" else Path(str(value))
     if not path.is_file():
-        raise UserError(f"ckpt_path={value}: no checkpoint at {path} to resume from")
+        # A hand run's default model_dir is a fresh folder: resuming means naming the old one.
+        hint = (" (name the run to resume: paths.model_dir=<its folder>, e.g. "
+                "outputs/<experiment>/<date>/<time>)") if value == "last" else ""
+        raise UserError(f"ckpt_path={value}: no checkpoint at {path} to resume from{hint}")
     # A Lightning checkpoint is a zip; one cut short (a full disk, a copy interrupted) has no
     # central directory, or a member whose CRC fails.
     try:
@@ -508,10 +511,13 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
 
             registered = log_and_register(str(cfg.logger.tracking_uri), run_id,
                                           model_dir / GENERATOR_FILE, str(cfg.experiment_name),
-                                          monitor, mode, float(export.best))
+                                          monitor, mode, float(export.best),
+                                          move_best=bool(cfg.logger.move_best_alias))
+            note = " (now @best)" if registered.best else (
+                " (better than @best, which stays: logger.move_best_alias=true moves it)"
+                if registered.beat_best else "")
             print(f"{cfg.experiment_name}: registered {registered.name} version "
-                  f"{registered.version}{' (now @best)' if registered.best else ''}",
-                  file=sys.stderr, flush=True)
+                  f"{registered.version}{note}", file=sys.stderr, flush=True)
     return TrainResult(monitor_value=float(export.best), checkpoint_path=model_dir / GENERATOR_FILE,
                        run_id=run_id, metrics=metrics)
 

@@ -574,6 +574,9 @@ class _TrialContext:
                 # ablation's variant (an autoencoder, a narrower network) take the
                 # experiment's @best alias that `defonet predict models:/…@best` loads.
                 overrides.append("++logger.register_model=false")
+            else:
+                # Asked for: a registered trial competes for @best as a pipeline training does.
+                overrides.append("++logger.move_best_alias=true")
             trial.set_user_attr(OVERRIDES_ATTR, overrides)
             cfg = compose_train(self.spec, overrides)
             pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)

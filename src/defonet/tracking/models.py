@@ -10,7 +10,9 @@ file. Loading a URI downloads the artifact and opens it with `load_generator`
 
 Each training registers a new version; the alias `best` points at the version whose run has
 the best monitored validation value, so `models:/defonet-bridge@best` is "compare in the UI,
-then take the best" without a file path, and `models:/defonet-bridge/latest` the newest.
+then take the best" without a file path, and `models:/defonet-bridge/latest` the newest. Only a
+training that may move the alias does (`logger.move_best_alias`: the pipeline's; a hand run's
+version is registered beside it and leaves `@best` where the pipeline put it).
 """
 
 from __future__ import annotations
@@ -81,23 +83,25 @@ class Registered:
     version: str
     #: whether this version now holds the `best` alias
     best: bool
+    #: whether it beat the holder of `best` (and took the alias only if it was allowed to)
+    beat_best: bool = False
 
 
 def log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experiment: str,
-                     monitor: str, mode: str, value: float) -> Registered:
+                     monitor: str, mode: str, value: float, *, move_best: bool) -> Registered:
     """Log `checkpoint` as the run's MLflow model, register it as a new version of
-    `defonet-<experiment>` and move the `best` alias to it if its `monitor` value beats the
-    current best's (`mode` min or max)."""
+    `defonet-<experiment>` and, if `move_best`, move the `best` alias to it when its `monitor`
+    value beats the current best's (`mode` min or max)."""
     from defonet.tracking.remote import reported_unreachable
 
     # MLflow's fluent API below has no client of ours to report an unreachable server.
     with reported_unreachable(tracking_uri):
         return _log_and_register(tracking_uri, run_id, checkpoint, experiment, monitor, mode,
-                                 value)
+                                 value, move_best)
 
 
 def _log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experiment: str,
-                      monitor: str, mode: str, value: float) -> Registered:
+                      monitor: str, mode: str, value: float, move_best: bool) -> Registered:
     import mlflow
 
     from defonet import __version__
@@ -125,10 +129,10 @@ def _log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experime
     version = client.create_model_version(name, info.model_uri, run_id=run_id,
                                           model_id=info.model_id,
                                           tags={"monitor": monitor, "monitor_value": str(value)})
-    best = _is_better(client, name, value, mode)
-    if best:
+    better = _is_better(client, name, value, mode)
+    if better and move_best:
         client.set_registered_model_alias(name, BEST_ALIAS, version.version)
-    return Registered(name, str(version.version), best)
+    return Registered(name, str(version.version), better and move_best, better)
 
 
 def _is_better(client, name: str, value: float, mode: str) -> bool:
