@@ -141,7 +141,7 @@ def _hand_overrides(dataset, work: Path, *extra: str) -> list[str]:
 
 def test_multirun_trains_one_model_per_seed_in_its_own_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # run and sweep folders are relative to where a run starts
-    dataset = make_dataset(tmp_path / "data")
+    dataset = make_dataset(tmp_path / "data", n_test=2)
     overrides = _hand_overrides(dataset, tmp_path, "trainer.max_epochs=1", "logger=none")
     assert script_main("train")(["-m", *overrides, "seed=0,1"]) == 0
     # Hydra's sweep dir, multirun/<experiment>/<date>/<time>, one sub-folder per job.
@@ -157,6 +157,15 @@ def test_multirun_trains_one_model_per_seed_in_its_own_folder(tmp_path, monkeypa
     # The generators differ: each job trained from its own seed.
     first, second = ((root / f"seed={s}" / "generator.pt").read_bytes() for s in (0, 1))
     assert first != second
+    # `evaluate.py -m` over that sweep folder scores each job's model, a report per job.
+    assert script_main("evaluate")(["-m", "+experiment=bridge", f"data.path={dataset}",
+                                    f"paths.model_dir={root}", "seed=0,1",
+                                    "evaluate.autoencoder_checkpoint=null",
+                                    "evaluate.profile_cases=1", "evaluate.render_cases=1"]) == 0
+    (reports,) = [p for p in (tmp_path / "multirun" / "bridge").glob("*/*") if p != root]
+    for seed in (0, 1):
+        scored = yaml.safe_load((reports / f"seed={seed}" / "metrics.json").read_text())
+        assert Path(scored["checkpoint"]) == root / f"seed={seed}" / "generator.pt"
 
 
 def test_a_bad_value_in_any_multirun_job_stops_before_the_first_trains(tmp_path, monkeypatch):
