@@ -174,3 +174,40 @@ def test_a_training_parameter_invalidates_only_downstream_stages(pipeline):
     assert "train@bridge" in stale
     assert not any(name.startswith("simulate@") for name in stale), stale
     assert "train@foam" not in stale and "train@bridge_ae" not in stale
+
+
+@pytest.mark.e2e
+def test_the_everyday_hand_commands_leave_the_pipeline_s_outputs_alone(pipeline):
+    """After `dvc repro`, the README's everyday commands in order, at tiny size: train by hand,
+    evaluate that model, predict with it. Each writes a folder of its own; `dvc status` stays
+    clean and the registry's @best stays on the pipeline's model."""
+    import re
+
+    from mlflow.tracking import MlflowClient
+
+    from predictor_support import write_view
+
+    store = f"sqlite:///{pipeline / 'mlflow.db'}"
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}",
+               MLFLOW_TRACKING_URI=store, MLFLOW_ARTIFACT_ROOT=str(pipeline / "mlartifacts"),
+               DEFONET_PROFILE="tiny")
+    client = MlflowClient(store)
+    best_before = client.get_model_version_by_alias("defonet-bridge", "best").version
+    python = str(BIN / "python")
+    trained = _run([python, "src/train.py", "+experiment=bridge", "trainer.max_epochs=1",
+                    *TINY_TRAIN.split()], pipeline, env)
+    checkpoint = Path(re.search(r"defonet predict --checkpoint (\S+)", trained.stdout).group(1))
+    assert checkpoint.parts[:2] == ("outputs", "bridge") and (pipeline / checkpoint).is_file()
+    scored = _run([python, "src/evaluate.py", "+experiment=bridge",
+                   f"paths.model_dir={checkpoint.parent}", *TINY_EVALUATE.split()], pipeline, env)
+    report = Path(re.search(r"report in (\S+)", scored.stdout).group(1))
+    metrics = json.loads((pipeline / report / "metrics.json").read_text())
+    assert Path(metrics["checkpoint"]) == checkpoint and report.parts[0] == "outputs"
+    depth, camera = write_view(pipeline)
+    _run([str(BIN / "defonet"), "predict", "--checkpoint", str(checkpoint), "--depth", str(depth),
+          "--camera", str(camera), "--material", "plywood", "--payload-kg", "5",
+          "--load-position-m", "0.3", "--json", "prediction.json"], pipeline, env)
+    assert json.loads((pipeline / "prediction.json").read_text())["checkpoint"] == str(checkpoint)
+    status = _run([str(BIN / "dvc"), "status", "--json"], pipeline, env)
+    assert json.loads(status.stdout) == {}
+    assert client.get_model_version_by_alias("defonet-bridge", "best").version == best_before

@@ -17,7 +17,8 @@ Multirun (`-m`) expands the sweep overrides as Hydra's basic sweeper does (comma
 sweep dir, with the swept overrides as the job's sub-folder, so a `-m` evaluation of the same
 sweep finds each job's model by name); `<sweep_dir>/multirun.yaml` lists the jobs once all have
 finished. An input folder that is such a sweep folder (`paths.model_dir=multirun/...` for
-`evaluate.py -m`) gives each job its own job's sub-folder.
+`evaluate.py -m`) gives each job the sub-folder of its name. A script whose config has no
+`sweep_dir` (simulate, import_dataset) gives each job `<output folder>-multirun/<override_dirname>`.
 """
 
 from __future__ import annotations
