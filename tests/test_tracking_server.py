@@ -143,7 +143,9 @@ def test_a_training_logs_its_run_metrics_checkpoint_and_model_to_the_server(serv
     the registered version: all read back over HTTP."""
     from defonet.tracking.models import checkpoint_from_uri
 
-    result = train(compose("train", http_overrides(dataset, tmp_path, server.url)))
+    # As the pipeline trains: allowed to take the registry's @best alias.
+    result = train(compose("train", http_overrides(dataset, tmp_path, server.url,
+                                                   "logger.move_best_alias=true")))
     client = MlflowClient(tracking_uri=server.url)
     run = client.get_run(result.run_id)
     assert run.info.status == "FINISHED"
