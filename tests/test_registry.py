@@ -5,6 +5,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import mlflow
 import numpy as np
@@ -14,10 +16,11 @@ from mlflow.tracking import MlflowClient
 from defonet.config import compose
 from defonet.errors import UserError
 from defonet.predictor import Predictor
+from defonet.tracking import dvc_hash
 from defonet.tracking.models import BEST_ALIAS, MODEL_ARTIFACT, log_and_register
 from defonet.tracking.studies import experiment_id_for
 from defonet.training import train
-from factories import make_dataset, tiny_train_overrides
+from factories import make_dataset, subprocess_env, tiny_train_overrides
 from predictor_support import roi_flat, run_cli, tiny_checkpoint, write_view
 
 
@@ -28,7 +31,8 @@ def store(tmp_path, monkeypatch):
     return uri
 
 
-def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path, store):
+def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path, store,
+                                                                        capfd, recwarn):
     dataset = make_dataset(tmp_path / "data", n_train=8, n_val=4)
     results = []
     for seed in (0, 1):
@@ -36,7 +40,21 @@ def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path
             dataset, tmp_path, "trainer.max_epochs=1", f"seed={seed}",
             f"paths.model_dir={tmp_path / f'model{seed}'}", f"logger.tracking_uri={store}"))
         results.append(train(cfg))
+    # Logged as code with a signature and an input example: MLflow has nothing to warn about
+    # (its pickle warning is a log line, the other two Python warnings).
+    assert "CloudPickle" not in capfd.readouterr().err
+    warned = " ".join(str(w.message) for w in recwarn)
+    assert "Add type hints" not in warned and "input example was not provided" not in warned
     client = MlflowClient(store)
+    # Each run names the data it trained on: the folder, its DVC hash, every split's size.
+    digest = dvc_hash(dataset)
+    assert digest.endswith(".dir") and len(digest) == 36
+    for result in results:
+        (entry,) = client.get_run(result.run_id).inputs.dataset_inputs
+        assert (entry.dataset.name, entry.dataset.digest) == ("data", digest)
+        assert json.loads(entry.dataset.source)["uri"] == dataset.resolve().as_uri()
+        assert json.loads(entry.dataset.profile)["splits"] == {"train": 8, "val": 4}
+        assert {t.key: t.value for t in entry.tags} == {"mlflow.data.context": "training"}
     versions = sorted(client.search_model_versions("name='defonet-bridge'"),
                       key=lambda v: int(v.version))
     assert [v.run_id for v in versions] == [r.run_id for r in results]
@@ -58,6 +76,25 @@ def test_each_training_registers_a_version_and_best_follows_the_monitor(tmp_path
     from_file = Predictor.from_checkpoint(results[1].checkpoint_path)
     assert np.array_equal(from_registry.loaded.predict(grids, raw),
                           from_file.loaded.predict(grids, raw))
+    # MLflow's own loader, in a fresh process: the model's code file and its weights artifact,
+    # nothing unpickled; it answers its logged input example, and a real request exactly as the
+    # best run's exported file does.
+    best = next(r for r in results if r.run_id == best_run)
+    script = (
+        "import sys, mlflow, numpy as np\n"
+        "from defonet.models.checkpoint import load_generator\n"
+        "model = mlflow.pyfunc.load_model('models:/defonet-bridge@best')\n"
+        "print(model.predict(model.input_example).shape)\n"
+        "grids = np.zeros((1, 16, 16, 16), np.float32); grids[0, 2:14, 4:12, 7] = 1\n"
+        "raw = np.array([[0, 80.0, 0.12]])\n"
+        "out = model.predict({'occupancy': grids, 'condition': raw})\n"
+        "print(np.array_equal(out, load_generator(sys.argv[1]).predict(grids > 0.5, raw)))\n")
+    done = subprocess.run([sys.executable, "-c", script, str(best.checkpoint_path)],
+                          capture_output=True, text=True, timeout=240, cwd=tmp_path,
+                          env={**subprocess_env(), "PYTHONWARNINGS": "default"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["(1,", "16,", "16,", "16)", "True"]
+    assert "CloudPickle" not in done.stderr and "Add type hints" not in done.stderr
 
 
 def test_predict_cli_takes_a_model_uri_like_a_file(tmp_path, store, capsys):

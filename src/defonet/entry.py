@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import logging
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -73,7 +74,33 @@ class EntryPoint:
         """`if __name__ == "__main__"`: every failure one line, a non-zero exit."""
         from defonet.errors import run_guarded
 
+        silence_third_party_tips()
         raise SystemExit(run_guarded(main, program=self.program))
+
+
+#: Lightning's loggers that carry its `rank_zero_info` lines (which one depends on import order)
+_LIGHTNING_INFO_LOGGERS = ("lightning.pytorch.utilities.rank_zero",
+                           "lightning.fabric.utilities.rank_zero")
+
+
+class _DropLitloggerTip(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "try installing [litlogger]" not in record.getMessage()
+
+
+def silence_third_party_tips() -> None:
+    """Two lines third-party code prints on every training, neither about this project nor
+    actionable here: Lightning's advert for its cloud logger (we log to MLflow), and torch's
+    deprecation of `LeafSpec`, which Lightning's own `_pytree` still uses. Matched by their text,
+    so every other warning, ours and theirs, still shows."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
+                            category=FutureWarning)
+    for name in _LIGHTNING_INFO_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropLitloggerTip) for f in logger.filters):
+            logger.addFilter(_DropLitloggerTip())
 
 
 @dataclass(frozen=True)

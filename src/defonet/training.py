@@ -475,10 +475,11 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
 
     run_id = ""
     if logger is not None and trainer.is_global_zero:
-        from defonet.tracking import loggable_params
+        from defonet.tracking import log_dataset_input, loggable_params
 
         run_id = logger.run_id
         _log_params(logger, loggable_params(flatten(cfg)))
+        log_dataset_input(logger.experiment, run_id, datamodule.dataset)
         _atomic_write_text(model_dir / RUN_ID_FILE, run_id + "\n")
     if trainer.is_global_zero:
         from defonet.tracking import redact_credentials

@@ -89,6 +89,47 @@ def run_tags(dataset_hash: str, scenario: str, parent_run_id: str | None = None,
     return tags
 
 
+#: MLflow's tag on a dataset input saying what the run used it for.
+DATASET_CONTEXT_TAG = "mlflow.data.context"
+
+
+def dvc_hash(folder: str | Path) -> str:
+    """The DVC version of a data folder, as `dvc add` and dvc.lock record it (`<md5>.dir`),
+    computed from the files (DVC's own hashing, no cache written): the dataset a run trained on
+    is found by it whether or not that folder is a DVC output here."""
+    import tempfile
+
+    from dvc_data.hashfile.build import build
+    from dvc_data.hashfile.db import HashFileDB
+    from dvc_objects.fs.local import LocalFileSystem
+
+    fs = LocalFileSystem()
+    with tempfile.TemporaryDirectory() as scratch:
+        _, _, tree = build(HashFileDB(fs, scratch), str(Path(folder).resolve()), fs, "md5",
+                           dry_run=True)
+    return str(tree.hash_info.value)
+
+
+def log_dataset_input(client, run_id: str, dataset, context: str = "training") -> None:
+    """Log `dataset` (a `defonet.data.dataset.Dataset`) as the run's MLflow dataset input: its
+    folder name, its DVC hash as the digest (the UI's Dataset column shows both), its path as
+    the source and the sample count of each split as the profile."""
+    import json
+
+    from mlflow.entities import Dataset, DatasetInput, InputTag
+
+    splits: dict[str, int] = {}
+    for sample in dataset.samples_meta:
+        splits[sample["split"]] = splits.get(sample["split"], 0) + 1
+    root = Path(dataset.root).resolve()
+    entity = Dataset(name=root.name, digest=dvc_hash(root), source_type="local",
+                     source=json.dumps({"uri": root.as_uri()}),
+                     profile=json.dumps({"num_rows": len(dataset.samples_meta),
+                                         "splits": splits}))
+    client.log_inputs(run_id, datasets=[DatasetInput(entity, [InputTag(DATASET_CONTEXT_TAG,
+                                                                       context)])])
+
+
 def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = None) -> list[str]:
     """End as KILLED every RUNNING run of the experiment whose owning process, on this host,
     is gone (a kill -9, an out-of-memory kill, a closed laptop lid); returns their ids.

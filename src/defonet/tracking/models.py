@@ -2,10 +2,12 @@
 (`defonet-<experiment_name>`: `defonet-bridge`, its baseline `defonet-bridge_ae`), and loaded
 back from `models:/…` or `runs:/…` URIs.
 
-The MLflow model is a pyfunc whose one artifact is the exported `generator.pt` (weights, model
-description and condition encoder; see defonet.models.checkpoint), not `mlflow.pytorch`'s
-pickled module: unpickling runs arbitrary code, and a URI must load with the same safety as a
-file. Loading a URI downloads the artifact and opens it with `load_generator`
+The MLflow model is a pyfunc logged as code (`pyfunc_model.py`, MLflow's models-from-code)
+whose one artifact is the exported `generator.pt` (weights, model description and condition
+encoder; see defonet.models.checkpoint), not `mlflow.pytorch`'s pickled module nor a pickled
+`PythonModel`: unpickling runs arbitrary code, and a URI must load with the same safety as a
+file. `mlflow.pyfunc.load_model("models:/defonet-bridge@best")` predicts from a dict of
+"occupancy" grids and raw "condition" rows (its signature and input example say so). Loading a URI downloads the artifact and opens it with `load_generator`
 (`weights_only`), so every check a file gets, a registry version gets too.
 
 Each training registers a new version; the alias `best` points at the version whose run has
@@ -29,7 +31,7 @@ MODEL_ARTIFACT = "generator_model"
 #: The run's artifact folder of every training's exported files (`generator.pt` among them):
 #: a run without a logged model (a sweep trial) still loads from `runs:/<id>` through it.
 RUN_FILES_FOLDER = "model"
-#: The checkpoint's key among the pyfunc model's artifacts.
+#: The checkpoint's key among the pyfunc model's artifacts (read by `pyfunc_model.py`).
 CHECKPOINT_ARTIFACT = "generator"
 BEST_ALIAS = "best"
 URI_SCHEMES = ("models:/", "runs:/")
@@ -43,24 +45,18 @@ def is_model_uri(text: str | Path) -> bool:
     return str(text).startswith(URI_SCHEMES)
 
 
-def _python_model_class():
-    """The pyfunc wrapper, defined on first use so importing this module needs no MLflow."""
-    import mlflow.pyfunc
+def _model_code() -> Path:
+    """The pyfunc's code file: MLflow logs it as the model (models-from-code), no pickle."""
+    return Path(__file__).with_name("pyfunc_model.py")
 
-    class DefonetGenerator(mlflow.pyfunc.PythonModel):
-        """predict({"occupancy": (B, R, R, R) input grids, "condition": (B, n_fields) raw
-        condition rows}) → the primary output (B, R, R, R): TSDF (voxels) or occupancy."""
 
-        def load_context(self, context):
-            from defonet.models.checkpoint import load_generator
-
-            self.loaded = load_generator(context.artifacts[CHECKPOINT_ARTIFACT])
-
-        def predict(self, context, model_input, params=None):
-            grids = np.asarray(model_input["occupancy"]) > 0.5
-            return self.loaded.predict(grids, np.asarray(model_input["condition"], np.float64))
-
-    return DefonetGenerator
+def input_example(loaded) -> dict[str, np.ndarray]:
+    """One request the model answers: an empty grid of its resolution and the middle of each
+    condition field's fitted range (the first category of a categorical one)."""
+    grid = np.zeros((1, *loaded.grid.shape), np.float32)
+    row = [code.low if code.field.kind == "categorical" else (code.low + code.high) / 2
+           for code in loaded.encoder.codes]
+    return {"occupancy": grid, "condition": np.asarray([row], np.float64)}
 
 
 def signature(resolution: int, n_condition_fields: int):
@@ -110,9 +106,10 @@ def _log_and_register(tracking_uri: str, run_id: str, checkpoint: Path, experime
     name = registered_name(experiment)
     with mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
-            name=MODEL_ARTIFACT, python_model=_python_model_class()(),
+            name=MODEL_ARTIFACT, python_model=str(_model_code()),
             artifacts={CHECKPOINT_ARTIFACT: str(checkpoint)},
             signature=signature(loaded.grid.resolution, len(loaded.condition_fields)),
+            input_example=input_example(loaded),
             # Stated, not inferred: inference imports the model in a subprocess (slow).
             pip_requirements=[f"defonet=={__version__}"],
             metadata={"monitor": monitor, "monitor_value": float(value), "experiment": experiment})
