@@ -38,8 +38,9 @@ test: lint
 repro: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
 
+# Prints each experiment's training-runs URL (MLflow 3 would open its GenAI pages), then serves.
 ui: $(STAMP)
-	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --host 127.0.0.1 --port 5000 --workers 1
+	$(BIN)/python -m defonet.tracking.ui --backend-store-uri "$(MLFLOW_TRACKING_URI)" --default-artifact-root ./mlartifacts --port 5000
 
 # The long fuzz campaign: 1,000 mutated inputs per user-facing file kind (make test runs 25).
 fuzz: $(STAMP)
