@@ -34,19 +34,21 @@ imports: {}
 # What `train_autoencoder` fits first: each scenario's autoencoder alone (loss=autoencoder,
 # beta = 1), the evaluation's baseline and the IcGAN's starting point. `max_epochs` is the
 # budget: a fixed count, never a wall-clock cap, so a model is a function of its inputs.
-# `overrides` go to src/train.py.
+# `overrides` go to src/train.py. 24 epochs at the fast schedule's constant rate: measured on
+# the bridge (seed 0), validation fell 0.88 -> 0.12 voxel by epoch 14 and 0.07-0.09 over epochs
+# 16-19; the same budget annealed x0.92 or x0.85 a epoch ended at 0.14 and 0.25.
 autoencoders:
   bridge_ae:
     experiment: bridge
-    max_epochs: 20
+    max_epochs: 24
     overrides: ""
   foam_ae:
     experiment: foam
-    max_epochs: 20
+    max_epochs: 24
     overrides: ""
   generalisation_ae:
     experiment: generalisation
-    max_epochs: 20
+    max_epochs: 24
     overrides: ""
 
 # What `train` fits: the three paper experiments' IcGANs, each an adversarial fine-tune of its

@@ -10,9 +10,5 @@ experiment_name: bridge
 scenario: bridge
 data:
   path: data/datasets/bridge
-# Annealed over the fixed budget (x0.85 a epoch after the first): the last epochs take small
-# steps, so the exported model sits on a plateau, not on a lucky epoch of a noisy curve.
-optim:
-  lr_gamma: 0.85
 trainer:
   max_epochs: 12

@@ -16,9 +16,5 @@ data:
 # whole-board foam grid this cut the test error from 1.18 to 0.89 voxel in a 10-minute probe.
 loss:
   tsdf_change_weight: 200
-# Annealed over the fixed budget (x0.85 a epoch after the first): the last epochs take small
-# steps, so the exported model sits on a plateau, not on a lucky epoch of a noisy curve.
-optim:
-  lr_gamma: 0.85
 trainer:
   max_epochs: 12
