@@ -158,6 +158,7 @@ stages:
       - reports/eval/bridge/metrics.json
       - reports/eval/foam/metrics.json
       - reports/eval/generalisation/metrics.json
+      - reports/eval/planks/metrics.json
     params:
       - profile
     outs:
@@ -176,11 +177,16 @@ plots:
   - reports/eval/generalisation/plots/profiles.csv:
       x: x_m
       y: [predicted_m, fem_m]
+  - reports/eval/planks/plots/profiles.csv:
+      x: x_m
+      y: [predicted_m, fem_m]
   # The rendered figures too, so `dvc plots show` (and `dvc plots diff` across commits or
   # `dvc exp` runs) puts them beside the curves.
   - reports/eval/bridge/plots/profiles.png
   - reports/eval/foam/plots/profiles.png
   - reports/eval/generalisation/plots/profiles.png
+  - reports/eval/planks/plots/profiles.png
   - reports/eval/bridge/plots/training_curves.png
   - reports/eval/foam/plots/training_curves.png
   - reports/eval/generalisation/plots/training_curves.png
+  - reports/eval/planks/plots/training_curves.png

@@ -21,6 +21,10 @@ datasets:
   generalisation:
     n_samples: 200
     overrides: ""
+  # beyond the paper: any plank (E 2-210 GPa, t 3-15 mm; held-out bands in test)
+  planks:
+    n_samples: 240
+    overrides: ""
 
 # What `import` brings in from elsewhere (none by default): name -> source (tfrecord | comsol),
 # path (file or folder, a DVC dependency) and extra overrides for src/import_dataset.py. The
@@ -48,9 +52,13 @@ autoencoders:
     experiment: generalisation
     max_epochs: 20
     overrides: ""
+  planks_ae:
+    experiment: planks
+    max_epochs: 20
+    overrides: ""
 
-# What `train` fits: the three paper experiments' IcGANs, each an adversarial fine-tune of its
-# scenario's autoencoder (`init_from`, a DVC dependency; its first validation scores the
+# What `train` fits: the three paper experiments' IcGANs and the planks one, each an adversarial
+# fine-tune of its scenario's autoencoder (`init_from`, a DVC dependency; its first validation scores the
 # autoencoder unchanged, so the exported IcGAN is never worse on validation). From scratch
 # instead: `overrides: "init_from=null optim=fast"` (and more epochs).
 experiments:
@@ -72,6 +80,12 @@ experiments:
     init_from: generalisation_ae
     max_epochs: 8
     overrides: "optim=finetune"
+  planks:
+    experiment: planks
+    loss: icgan
+    init_from: planks_ae
+    max_epochs: 8
+    overrides: "optim=finetune"
 
 # What `evaluate` scores (each against its `_ae` baseline). `overrides` go to src/evaluate.py.
 evaluations:
@@ -80,4 +94,6 @@ evaluations:
   foam:
     overrides: ""
   generalisation:
+    overrides: ""
+  planks:
     overrides: ""

@@ -29,8 +29,9 @@ TINY_DATASETS = {
             "dataset.grid.origin_m=[-0.0675,-0.0675,-0.1233] dataset.fem.fine_step_m=0.008 "
             "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=2",
     "generalisation": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.088",
+    "planks": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
 }
-TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14}
+TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14, "planks": 22}
 TINY_TRAIN = "model.resolution=16 data.batch_size=4 image_every_n_epochs=0"
 # Fewer plotted cases: each figure costs seconds to draw, the count does not change the code path.
 TINY_EVALUATE = "evaluate.profile_cases=2 evaluate.render_cases=1"
@@ -90,7 +91,7 @@ def pipeline(tmp_path_factory) -> Path:
 
 @pytest.mark.e2e
 def test_every_stage_produces_its_outputs(pipeline):
-    for name in ("bridge", "foam", "generalisation"):
+    for name in ("bridge", "foam", "generalisation", "planks"):
         assert (pipeline / "data/datasets" / name / "manifest.json").is_file()
         assert (pipeline / "models" / name / "generator.pt").is_file()
         assert (pipeline / "models" / f"{name}_ae" / "generator.pt").is_file()
@@ -101,7 +102,7 @@ def test_every_stage_produces_its_outputs(pipeline):
 
     digest = read_results(pipeline / "reports/results.json")
     assert {row["scenario"].split()[0] for row in digest["rows"]} == {
-        "bridge", "foam", "generalisation"}
+        "bridge", "foam", "generalisation", "planks"}
     assert results_markdown(digest) in (pipeline / "README.md").read_text()
 
 
@@ -144,7 +145,7 @@ def test_second_repro_does_nothing_and_metrics_show(pipeline):
     assert "up to date" in status.stdout.lower(), status.stdout
     shown = _run([str(BIN / "dvc"), "metrics", "show", "--json"], pipeline, env)
     text = shown.stdout
-    for name in ("bridge", "foam", "generalisation"):
+    for name in ("bridge", "foam", "generalisation", "planks"):
         assert f"reports/eval/{name}/metrics.json" in text
 
 
@@ -187,7 +188,7 @@ def test_a_training_parameter_invalidates_only_downstream_stages(pipeline):
 
 @pytest.mark.e2e
 def test_each_icgan_starts_from_its_autoencoder_and_every_model_has_its_record(pipeline):
-    for name in ("bridge", "foam", "generalisation", "physnet"):
+    for name in ("bridge", "foam", "generalisation", "planks", "physnet"):
         report = json.loads((pipeline / "models" / name / "train_metrics.json").read_text())
         assert report["history"][0]["epoch"] == -1  # the autoencoder's weights, scored first
         autoencoder = json.loads((pipeline / "models" / f"{name}_ae" / "train_metrics.json")

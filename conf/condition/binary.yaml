@@ -5,3 +5,6 @@ bits:
   force_n: 2
   load_position_m: 7
   material: 2
+# per-field encodings other than `kind` (field name -> kind), e.g. a plank's modulus
+# and thickness continuous beside hat loads (conf/experiment/planks.yaml)
+kinds: {}

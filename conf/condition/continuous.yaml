@@ -2,3 +2,6 @@
 kind: continuous
 bins: null
 bits: {}
+# per-field encodings other than `kind` (field name -> kind), e.g. a plank's modulus
+# and thickness continuous beside hat loads (conf/experiment/planks.yaml)
+kinds: {}

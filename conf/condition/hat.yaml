@@ -3,3 +3,6 @@
 kind: hat
 bins: 16
 bits: {}
+# per-field encodings other than `kind` (field name -> kind), e.g. a plank's modulus
+# and thickness continuous beside hat loads (conf/experiment/planks.yaml)
+kinds: {}

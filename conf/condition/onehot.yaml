@@ -2,3 +2,6 @@
 kind: onehot
 bins: 8
 bits: {}
+# per-field encodings other than `kind` (field name -> kind), e.g. a plank's modulus
+# and thickness continuous beside hat loads (conf/experiment/planks.yaml)
+kinds: {}

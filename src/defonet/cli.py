@@ -60,6 +60,27 @@ def _add_depth_arguments(cmd: argparse.ArgumentParser, required: bool = True) ->
                           "units, AMX or AVX512-BF16, else fp32)")
 
 
+def _add_plank_arguments(cmd: argparse.ArgumentParser) -> None:
+    cmd.add_argument("--material",
+                     help="material name: as trained (bridge, foam), or for a planks model a "
+                          "material of the table (its E and typical thickness)")
+    cmd.add_argument("--youngs-modulus-pa", type=_finite,
+                     help="plank Young's modulus in Pa, instead of --material (planks models)")
+    cmd.add_argument("--thickness-m", type=_finite,
+                     help="plank thickness in m (planks models; overrides the material's "
+                          "typical thickness)")
+
+
+def _plank_extra(args) -> dict:
+    """The planks model's inputs the user gave (none: the checkpoint asks for what it needs)."""
+    extra = {}
+    if args.youngs_modulus_pa is not None:
+        extra["youngs_modulus_pa"] = args.youngs_modulus_pa
+    if args.thickness_m is not None:
+        extra["thickness_m"] = args.thickness_m
+    return extra
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="defonet",
@@ -70,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmd = sub.add_parser("predict", help="predict the deformed body seen in one depth image")
     _add_depth_arguments(cmd)
-    cmd.add_argument("--material", required=True, help="material name (as trained)")
+    _add_plank_arguments(cmd)
     load = cmd.add_mutually_exclusive_group(required=True)
     load.add_argument("--payload-kg", type=_non_negative, help="robot payload (kg)")
     load.add_argument("--force-n", type=_non_negative, help="load (N), instead of a payload")
@@ -84,14 +105,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmd = sub.add_parser("assess-bridge", help="safe/unsafe for each payload of the robot")
     _add_depth_arguments(cmd, required=False)
-    cmd.add_argument("--material", required=True, help="bridge material")
+    cmd.add_argument("--material", help="bridge material (as trained; a planks model or physics "
+                                        "mode: a material of the table)")
+    cmd.add_argument("--youngs-modulus-pa", type=_finite,
+                     help="plank Young's modulus in Pa, instead of --material (planks models)")
     cmd.add_argument("--payload-kg", type=_non_negative, nargs="+", default=[0.0, 5.0])
     cmd.add_argument("--load-position-m", type=_finite, nargs="+", default=None,
                      help="load positions along the span (default: 0.1 0.2 0.3 with a model, "
                           "mid-span with physics)")
     cmd.add_argument("--length-m", type=_finite, help="span (physics mode, no checkpoint)")
     cmd.add_argument("--width-m", type=_finite, help="board width (physics mode)")
-    cmd.add_argument("--thickness-m", type=_finite, help="board thickness (physics mode)")
+    cmd.add_argument("--thickness-m", type=_finite,
+                     help="board thickness (physics mode; a planks model: overrides the "
+                          "material's typical thickness)")
     cmd.add_argument("--json", type=Path, help="write the table as JSON")
     cmd.set_defaults(handler=cmd_assess_bridge)
 
@@ -173,12 +199,17 @@ def cmd_predict(args) -> int:
     _check_outputs(args.json, args.mesh)
     if args.mesh is not None and args.mesh.suffix.lower() not in MESH_SUFFIXES:
         raise UserError(f"--mesh {args.mesh}: use one of {', '.join(MESH_SUFFIXES)}")
+    if args.thickness_m is not None and args.board_thickness_m is not None:
+        raise UserError("give --thickness-m (a plank) or --board-thickness-m (a foam board), "
+                        "not both")
+    extra = _plank_extra(args)
+    extra.setdefault("thickness_m", args.board_thickness_m)
     predictor = Predictor.from_checkpoint(args.checkpoint, clearance_m=_clearance(args),
                                           precision=args.precision)
     result = predictor.predict(
         args.depth, args.camera, material=args.material, force_n=args.force_n,
         payload_kg=args.payload_kg, load_position_m=args.load_position_m, roi=args.roi,
-        wheel=args.wheel, thickness_m=args.board_thickness_m,
+        wheel=args.wheel, **extra,
     )
     blobs = []
     if args.mesh is not None:
@@ -206,6 +237,9 @@ def _physics_bridge_rows(args, clearance_m: float) -> list[dict]:
         if value is None or value <= 0:
             raise UserError(f"assess-bridge without --checkpoint needs a positive "
                             f"--{name.replace('_', '-')}")
+    if args.material is None or args.youngs_modulus_pa is not None:
+        raise UserError("assess-bridge without --checkpoint needs --material (a material of "
+                        "the table; --youngs-modulus-pa is for a planks model)")
     get_material(args.material)  # an unknown material is refused before any row
     positions = args.load_position_m or [args.length_m / 2]
     rows = []
@@ -232,7 +266,7 @@ def _model_bridge_rows(args, clearance_m: float) -> list[dict]:
                                           precision=args.precision)
     positions = args.load_position_m or [0.1, 0.2, 0.3]
     table = assess_payloads(predictor, args.depth, args.camera, args.material, args.payload_kg,
-                            positions, roi=args.roi, wheel=args.wheel)
+                            positions, roi=args.roi, wheel=args.wheel, **_plank_extra(args))
     return [row.to_dict() for row in table]
 
 
@@ -247,7 +281,11 @@ def cmd_assess_bridge(args) -> int:
     else:
         source = "Euler-Bernoulli beam (physics)"
         rows = _physics_bridge_rows(args, clearance_m)
-    lines = [f"defonet assess-bridge: {args.material}, {source}, clearance "
+    plank = args.material or (f"E={args.youngs_modulus_pa:g} Pa"
+                              if args.youngs_modulus_pa is not None else "plank")
+    if args.checkpoint is not None and args.thickness_m is not None:
+        plank += f", t={args.thickness_m:g} m"
+    lines = [f"defonet assess-bridge: {plank}, {source}, clearance "
              f"{clearance_m * 1000:.1f} mm",
              f"{'payload kg':>10} {'load at m':>9} {'deflection mm':>13}  verdict"]
     for row in rows:

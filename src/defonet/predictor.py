@@ -328,13 +328,25 @@ class Predictor:
             return float(wheel_force_n(wheel, payload_kg, mass))
         return float(robot_weight_n(payload_kg, mass))
 
-    def condition(self, material: str, force_n: float, load_position_m: float | None = None,
+    def condition(self, material: str | None, force_n: float, load_position_m: float | None = None,
                   wheel: str | None = None, **extra) -> dict:
         """The named condition for the checkpoint's fields (inputs it has no field for are
         ignored). Foam models trained on one wheel's load need `wheel` to convert a payload."""
         given = {"material": material, "force_n": force_n, "load_position_m": load_position_m,
                  "wheel": wheel, **extra}
         names = [f.name for f in self.condition_fields]
+        if "youngs_modulus_pa" in names:
+            # A planks checkpoint: the plank in physical units, given or looked up by material
+            # name in the table (an explicit thickness overrides the material's typical one).
+            from defonet.physics.materials import plank_condition
+
+            given.update(plank_condition(material, extra.get("youngs_modulus_pa"),
+                                         extra.get("thickness_m")))
+        elif extra.get("youngs_modulus_pa") is not None:
+            # never dropped silently: the robot would believe the model took the plank's
+            # stiffness into account
+            raise UserError(f"this checkpoint is not conditioned on a Young's modulus (its "
+                            f"fields: {names}); give --material instead")
         condition = {}
         for spec in self.condition_fields:
             value = given.get(spec.name)
@@ -391,7 +403,7 @@ class Predictor:
         return occupancy, observed
 
     # -- prediction -----------------------------------------------------------------------
-    def predict(self, depth, camera, material: str, force_n: float | None = None,
+    def predict(self, depth, camera, material: str | None, force_n: float | None = None,
                 payload_kg: float | None = None, load_position_m: float | None = None,
                 roi=None, wheel: str | None = None, clearance_m: float | None = None,
                 **extra) -> PredictionResult:
@@ -462,17 +474,18 @@ class PayloadAssessment:
                 **self.result.to_dict()}
 
 
-def assess_payloads(predictor: Predictor, depth, camera, material: str,
+def assess_payloads(predictor: Predictor, depth, camera, material: str | None,
                     payloads_kg: Sequence[float], load_positions_m: Sequence[float | None],
-                    roi=None, wheel: str | None = None) -> list[PayloadAssessment]:
-    """Safe/unsafe for every payload × load position (paper §IV-A). One depth read."""
+                    roi=None, wheel: str | None = None, **extra) -> list[PayloadAssessment]:
+    """Safe/unsafe for every payload × load position (paper §IV-A). One depth read. `extra`
+    conditions (a planks model's youngs_modulus_pa, thickness_m) go to `Predictor.condition`."""
     depth_m, camera = predictor.read_depth(depth, camera)
     occupancy_in, points = predictor.depth_to_grid(depth_m, camera, roi)
     out = []
     for payload in payloads_kg:
         for position in load_positions_m:
             force = predictor.force_n(None, payload, wheel)
-            condition = predictor.condition(material, force, position, wheel)
+            condition = predictor.condition(material, force, position, wheel, **extra)
             raw = predictor.raw_conditions(condition)
             output = predictor.network(occupancy_in[None], raw)[0]
             result = predictor._readout(output, occupancy_in, points, condition,

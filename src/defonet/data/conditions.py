@@ -30,6 +30,12 @@ a bin or node that no training sample reaches keeps its initial weights. `untrai
 finds them (training warns), and the generalisation experiment, whose test lengths are such a
 gap, uses `continuous`.
 
+An encoder may encode some fields differently from its `kind` (`condition.kinds`, field name →
+kind): the planks experiment keeps `hat` for the load and its position and encodes the plank's
+modulus and thickness `continuous`, as its held-out bands of both are such gaps. A field whose
+`ConditionField.scale` is "log" is encoded on log(value) (its fitted range and every range
+message stay in physical units).
+
 The encoder is fitted on the dataset's condition domain (the data module passes every split:
 conditions are inputs a user chooses, not labels) and serialised into the checkpoint, so a
 prediction encodes exactly as training did. A value outside the fitted range is an error, never a
@@ -38,8 +44,9 @@ silent clip: the network has never seen it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,6 +54,8 @@ from defonet.data.dataset import ConditionField
 from defonet.errors import ConfigError, UserError
 
 KINDS = ("onehot", "binary", "continuous", "hat")
+#: How a continuous field's values map onto its range (ConditionField.scale).
+SCALES = ("linear", "log")
 
 #: The paper's bit layout for the `binary` encoding, by field name; others get DEFAULT_BITS.
 PAPER_BITS = {"force_n": 2, "load_position_m": 7, "material": 2}
@@ -66,15 +75,24 @@ class FieldCode:
     high: float = 0.0
     levels: int = 1  # bins (onehot), 2**bits (binary), nodes (hat), categories; 1 = continuous
     width: int = 1  # output dims
+    #: this field's own encoding ("" = the encoder's kind)
+    kind: str = ""
 
     def to_dict(self) -> dict:
-        return {"field": self.field.to_dict(), "low": self.low, "high": self.high,
-                "levels": self.levels, "width": self.width}
+        out = {"field": self.field.to_dict(), "low": self.low, "high": self.high,
+               "levels": self.levels, "width": self.width}
+        if self.kind:  # absent when the encoder's kind applies: older checkpoints read alike
+            out["kind"] = self.kind
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping) -> FieldCode:
+        kind = str(data.get("kind", ""))
+        if kind and kind not in KINDS:
+            raise UserError(f"unknown condition encoding {kind!r} for field "
+                            f"{data['field'].get('name')!r}; known: {list(KINDS)}")
         return cls(ConditionField.from_dict(data["field"]), float(data["low"]),
-                   float(data["high"]), int(data["levels"]), int(data["width"]))
+                   float(data["high"]), int(data["levels"]), int(data["width"]), kind)
 
 
 @dataclass
@@ -118,18 +136,23 @@ class ConditionEncoder:
         self._last = (key, encoded)
         return encoded.copy()
 
+    def kind_of(self, code: FieldCode) -> str:
+        """The encoding of one field: its own, else the encoder's."""
+        return code.kind or self.kind
+
     def _encode_field(self, code: FieldCode, values: np.ndarray) -> np.ndarray:
         if code.field.kind == "categorical":
             index = _category_index(code, values)
             return _one_hot(index, code.levels)
         _check_range(code, values)
         unit = _unit_interval(code, values)
-        if self.kind == "continuous":
+        kind = self.kind_of(code)
+        if kind == "continuous":
             return unit[:, None]
-        if self.kind == "hat":
+        if kind == "hat":
             return _hat_weights(unit, code.levels)
         level = np.minimum(np.floor(unit * code.levels), code.levels - 1).astype(int)
-        if self.kind == "onehot":
+        if kind == "onehot":
             return _one_hot(level, code.levels)
         return _bits(level, code.width)
 
@@ -141,20 +164,19 @@ class ConditionEncoder:
         for j, code in enumerate(self.codes):
             block = encoded[:, start:start + code.width]
             start += code.width
+            kind = self.kind_of(code)
             if code.field.kind == "categorical":
                 out[:, j] = np.argmax(block, axis=1)
-            elif self.kind == "continuous":
-                out[:, j] = code.low + block[:, 0] * (code.high - code.low)
-            elif self.kind == "hat":
-                unit = block @ level_positions(self.kind, code.levels)
-                out[:, j] = code.low + unit * (code.high - code.low)
+            elif kind == "continuous":
+                out[:, j] = _from_unit(code, block[:, 0])
+            elif kind == "hat":
+                out[:, j] = _from_unit(code, block @ level_positions(kind, code.levels))
             else:
-                if self.kind == "onehot":
+                if kind == "onehot":
                     level = np.argmax(block, axis=1)
                 else:
                     level = (block > 0.5).astype(int) @ (1 << np.arange(code.width)[::-1])
-                centre = level_positions(self.kind, code.levels)[level]
-                out[:, j] = code.low + centre * (code.high - code.low)
+                out[:, j] = _from_unit(code, level_positions(kind, code.levels)[level])
         return out
 
     def encode_named(self, condition: Mapping[str, float | str]) -> np.ndarray:
@@ -189,7 +211,8 @@ def untrained_levels(encoder: ConditionEncoder, train_matrix: np.ndarray) -> lis
     """The `onehot` bins and `hat` nodes that no row of `train_matrix` gives any weight, as
     "field at value unit" strings (bin centres for onehot). Their weights never get a gradient,
     so a condition that falls on one is predicted from the initial weights."""
-    if encoder.kind not in ("onehot", "hat"):
+    local = ("onehot", "hat")
+    if not any(encoder.kind_of(code) in local for code in encoder.codes):
         return []
     encoded = encoder.encode(np.asarray(train_matrix, dtype=np.float64))
     untouched = []
@@ -197,11 +220,12 @@ def untrained_levels(encoder: ConditionEncoder, train_matrix: np.ndarray) -> lis
     for code in encoder.codes:
         block = encoded[:, start:start + code.width]
         start += code.width
-        if code.field.kind == "categorical" or code.levels < 2:
+        kind = encoder.kind_of(code)
+        if code.field.kind == "categorical" or code.levels < 2 or kind not in local:
             continue
-        positions = level_positions(encoder.kind, code.levels)
+        positions = level_positions(kind, code.levels)
         for level in np.flatnonzero(block.sum(axis=0) == 0):
-            value = code.low + positions[level] * (code.high - code.low)
+            value = float(_from_unit(code, positions[level:level + 1])[0])
             untouched.append(f"{code.field.name} at {value:.4g} {code.field.unit}".rstrip())
     return untouched
 
@@ -227,10 +251,21 @@ def build_encoder(
     train_matrix: np.ndarray,
     bins: int | None = None,
     bits: Mapping[str, int] | None = None,
+    kinds: Mapping[str, str] | None = None,
 ) -> ConditionEncoder:
-    """Fit an encoder of `kind` on a raw condition matrix (N, F): its ranges and levels."""
+    """Fit an encoder of `kind` on a raw condition matrix (N, F): its ranges and levels.
+    `kinds` gives single fields (by name) another encoding than `kind`."""
     if kind not in KINDS:
         raise ConfigError(f"condition.kind={kind!r} is not one of {list(KINDS)}")
+    kinds = dict(kinds or {})
+    names = [spec.name for spec in fields]
+    for name, field_kind in kinds.items():
+        if name not in names:
+            raise ConfigError(f"condition.kinds.{name}: the dataset has no condition field "
+                              f"{name!r} (its fields: {names})")
+        if field_kind not in KINDS:
+            raise ConfigError(f"condition.kinds.{name}={field_kind!r} is not one of "
+                              f"{list(KINDS)}")
     train_matrix = np.asarray(train_matrix, dtype=np.float64).reshape(-1, len(fields))
     if train_matrix.shape[0] == 0:
         raise UserError("cannot fit a condition encoder on an empty training split")
@@ -239,10 +274,12 @@ def build_encoder(
         raise ConfigError(f"condition.bins must be >= 1, got {bins}")
     bit_counts = dict(PAPER_BITS)
     bit_counts.update(dict(bits or {}))
-    codes = [
-        _fit_field(kind, spec, train_matrix[:, j], bins, bit_counts)
-        for j, spec in enumerate(fields)
-    ]
+    codes = []
+    for j, spec in enumerate(fields):
+        code = _fit_field(kinds.get(spec.name, kind), spec, train_matrix[:, j], bins, bit_counts)
+        if spec.name in kinds and kinds[spec.name] != kind and spec.kind != "categorical":
+            code = replace(code, kind=kinds[spec.name])
+        codes.append(code)
     return ConditionEncoder(kind, codes)
 
 
@@ -253,6 +290,12 @@ def _fit_field(kind, spec: ConditionField, column: np.ndarray, bins: int, bit_co
             raise UserError(f"categorical condition field {spec.name!r} has no categories")
         return FieldCode(spec, 0.0, float(count - 1), count, count)
     low, high = float(column.min()), float(column.max())
+    if spec.scale not in SCALES:
+        raise UserError(f"condition field {spec.name!r}: scale {spec.scale!r} is not one of "
+                        f"{list(SCALES)}")
+    if spec.scale == "log" and not low > 0:
+        raise UserError(f"condition field {spec.name!r} is on a log scale but holds "
+                        f"{low:g}: its values must be positive")
     if kind == "continuous":
         return FieldCode(spec, low, high, 1, 1)
     if kind == "onehot":
@@ -284,7 +327,18 @@ def _unit_interval(code: FieldCode, values: np.ndarray) -> np.ndarray:
     span = code.high - code.low
     if span <= 0:
         return np.zeros_like(values)
+    if code.field.scale == "log":  # values are in range (checked), so positive
+        low = math.log(code.low)
+        return np.clip((np.log(values) - low) / (math.log(code.high) - low), 0.0, 1.0)
     return np.clip((values - code.low) / span, 0.0, 1.0)
+
+
+def _from_unit(code: FieldCode, unit: np.ndarray) -> np.ndarray:
+    """The raw value at `unit` of the field's (linear or log) range: `_unit_interval`'s inverse."""
+    unit = np.asarray(unit, dtype=np.float64)
+    if code.field.scale == "log" and code.high > code.low:
+        return np.exp(math.log(code.low) + unit * (math.log(code.high) - math.log(code.low)))
+    return code.low + unit * (code.high - code.low)
 
 
 def _category_index(code: FieldCode, values: np.ndarray) -> np.ndarray:

@@ -65,6 +65,7 @@ class DefoDataModule(L.LightningDataModule):
         condition_kind: str = "continuous",
         condition_bins: int | None = None,
         condition_bits: Mapping[str, int] | None = None,
+        condition_kinds: Mapping[str, str] | None = None,
         need_tsdf: bool = False,
         train_split: str = "train",
         val_split: str = "val",
@@ -79,6 +80,7 @@ class DefoDataModule(L.LightningDataModule):
         self.condition_kind = condition_kind
         self.condition_bins = condition_bins
         self.condition_bits = dict(condition_bits or {})
+        self.condition_kinds = dict(condition_kinds or {})
         self.need_tsdf = need_tsdf
         self.train_split = train_split
         self.val_split = val_split
@@ -98,6 +100,7 @@ class DefoDataModule(L.LightningDataModule):
             condition_kind=str(cfg.condition.kind),
             condition_bins=cfg.condition.get("bins"),
             condition_bits=dict(cfg.condition.get("bits") or {}),
+            condition_kinds=dict(cfg.condition.get("kinds") or {}),
             need_tsdf=need_tsdf,
             train_split=str(data.get("train_split", "train")),
             val_split=str(data.get("val_split", "val")),
@@ -134,7 +137,7 @@ class DefoDataModule(L.LightningDataModule):
         # dataset covers are still refused when predicting.
         self.encoder = build_encoder(
             self.condition_kind, dataset.condition_fields, dataset.condition_matrix(),
-            bins=self.condition_bins, bits=self.condition_bits,
+            bins=self.condition_bins, bits=self.condition_bits, kinds=self.condition_kinds,
         )
         untrained = untrained_levels(self.encoder, dataset.condition_matrix(train))
         if untrained:

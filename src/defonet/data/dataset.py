@@ -62,17 +62,22 @@ class ConditionField:
     kind: str = "continuous"  # "continuous" | "categorical"
     unit: str = ""
     categories: tuple[str, ...] = ()
+    #: "linear", or "log" for a positive quantity spread over decades (a Young's modulus of
+    #: 2-210 GPa): its encoders then work on log(value), so each decade gets equal resolution
+    scale: str = "linear"
 
     def to_dict(self) -> dict:
         out = {"name": self.name, "kind": self.kind, "unit": self.unit}
         if self.kind == "categorical":
             out["categories"] = list(self.categories)
+        if self.scale != "linear":  # absent on linear fields: older manifests keep their bytes
+            out["scale"] = self.scale
         return out
 
     @classmethod
     def from_dict(cls, data: dict) -> ConditionField:
         return cls(data["name"], data.get("kind", "continuous"), data.get("unit", ""),
-                   tuple(data.get("categories", ())))
+                   tuple(data.get("categories", ())), data.get("scale", "linear"))
 
 
 @dataclass

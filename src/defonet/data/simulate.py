@@ -32,7 +32,7 @@ from defonet.physics.loads import (
     TURTLEBOT2_MASS_KG,
     robot_weight_n,
 )
-from defonet.physics.materials import get_material
+from defonet.physics.materials import Material, get_material
 from defonet.physics.scenes import BridgeScene, WheelOnFoamScene
 
 log = logging.getLogger(__name__)
@@ -112,7 +112,20 @@ def view_from_config(cfg: dict) -> ViewConfig:
         raise ConfigError(f"dataset.camera is malformed: {exc!r}") from None
 
 
+def is_planks(cfg: dict) -> bool:
+    """A planks dataset: every sample's plank drawn from a range of moduli and thicknesses,
+    conditioned on them in physical units instead of on a material name."""
+    return _get(cfg, "scene") == "bridge" and "youngs_modulus_pa" in (_get(cfg, "body") or {})
+
+
 def condition_fields(cfg: dict) -> list[ConditionField]:
+    if is_planks(cfg):
+        # The modulus spans two decades (2-210 GPa) and a plank's sag goes as 1/E: on a log
+        # scale each decade gets the same share of the encoding.
+        return [ConditionField("youngs_modulus_pa", "continuous", "Pa", scale="log"),
+                ConditionField("thickness_m", "continuous", "m"),
+                ConditionField("force_n", "continuous", "N"),
+                ConditionField("load_position_m", "continuous", "m")]
     fields = [
         ConditionField("material", "categorical", categories=tuple(_get(cfg, "materials"))),
         ConditionField("force_n", "continuous", "N"),
@@ -130,14 +143,15 @@ def condition_fields(cfg: dict) -> list[ConditionField]:
 
 # --- sampling (main process, deterministic) -------------------------------------------------
 
-def plan_samples(cfg: dict, seed: int) -> list[SampleSpec]:
+def plan_samples(cfg: dict, seed: int, rejected: dict | None = None) -> list[SampleSpec]:
     """Draw every sample's scene, split and noise seed from `seed` (no simulation yet)."""
-    return [spec for path in plan_paths(cfg, seed) for spec in path]
+    return [spec for path in plan_paths(cfg, seed, rejected) for spec in path]
 
 
-def plan_paths(cfg: dict, seed: int) -> list[list[SampleSpec]]:
+def plan_paths(cfg: dict, seed: int, rejected: dict | None = None) -> list[list[SampleSpec]]:
     """Every sample, grouped into the load paths one FEM run produces (bridges: one sample
-    per run; foam: a wheel pressed in through rising forces on one board)."""
+    per run; foam: a wheel pressed in through rising forces on one board). A planks dataset
+    counts the draws its validity limits rejected into `rejected` (reason → count)."""
     scene_kind = _get(cfg, "scene")
     if scene_kind not in ("bridge", "foam"):
         raise ConfigError(f"dataset.scene must be 'bridge' or 'foam', got {scene_kind!r}")
@@ -153,7 +167,7 @@ def plan_paths(cfg: dict, seed: int) -> list[list[SampleSpec]]:
         paths = plan_foam_paths(cfg, n_samples, rng)
         _check_categories(cfg, [spec for path in paths for spec in path])
         return paths
-    return [[spec] for spec in _plan_bridges(cfg, n_samples, rng)]
+    return [[spec] for spec in _plan_bridges(cfg, n_samples, rng, rejected)]
 
 
 def _int(cfg: dict, key: str, where: str = "dataset") -> int:
@@ -164,11 +178,16 @@ def _int(cfg: dict, key: str, where: str = "dataset") -> int:
         raise ConfigError(f"{where}.{key} must be an integer, got {value!r}") from None
 
 
-def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator) -> list[SampleSpec]:
+def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator,
+                  rejected: dict | None = None) -> list[SampleSpec]:
     cases = _fixed_cases(cfg)
     if len(cases) > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {len(cases)} fixed cases")
-    randoms = [_random_case(cfg, rng) for _ in range(n_samples - len(cases))]
+    if is_planks(cfg):
+        randoms = _valid_planks(cfg, n_samples - len(cases), rng,
+                                {} if rejected is None else rejected)
+    else:
+        randoms = [_random_case(cfg, rng) for _ in range(n_samples - len(cases))]
     splits = _assign_splits(cfg, randoms, rng)
     labelled = [(case, case["split"]) for case in cases] + list(zip(randoms, splits))
     prefix = _get(cfg, "name")
@@ -182,6 +201,8 @@ def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator) -> list[S
 def _check_categories(cfg: dict, specs: list[SampleSpec]) -> None:
     """Every sample's categorical condition must be one of the dataset's declared categories."""
     for spec in specs:
+        if spec.scene.material.name == "plank" and "held_out" in spec.extra_meta:
+            continue  # a drawn plank has no category: its condition is its modulus
         if spec.scene.material.name not in cfg["materials"]:
             raise ConfigError(f"dataset.cases: material {spec.scene.material.name!r} is not in "
                               f"dataset.materials {list(cfg['materials'])}")
@@ -213,9 +234,21 @@ def _fixed_cases(cfg: dict) -> list[dict]:
 def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
     body = _get(cfg, "body")
     load = _get(cfg, "load")
-    material = str(rng.choice(list(cfg["materials"])))
+    # A drawn plank has no material name (its condition is its modulus and thickness).
+    material = "plank" if is_planks(cfg) else str(rng.choice(list(cfg["materials"])))
     lengths = body.get("length_m")
     length = float(rng.choice(lengths)) if isinstance(lengths, (list, tuple)) else lengths
+    plank = {}
+    if is_planks(cfg):
+        # log-uniform modulus: as many soft boards per decade as stiff plates
+        low, high = _range(body, "youngs_modulus_pa", "dataset.body")
+        if not low > 0:
+            raise ConfigError(f"dataset.body.youngs_modulus_pa must be positive, got {low!r}")
+        plank["youngs_modulus_pa"] = float(np.exp(rng.uniform(np.log(low), np.log(high))))
+        low, high = _range(body, "thickness_m", "dataset.body")
+        if not low > 0:
+            raise ConfigError(f"dataset.body.thickness_m must be positive, got {low!r}")
+        plank["thickness_m"] = float(rng.uniform(low, high))
     low, high = _range(load, "force_n", "dataset.load")
     force = float(rng.uniform(low, high))
     position_cfg = _get(load, "load_position_m", "dataset.load")
@@ -225,7 +258,85 @@ def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
         lo, hi = _range(load, "load_position_m", "dataset.load")
         position = float(rng.uniform(lo, hi))
     return {"material": material, "length_m": length, "force_n": force, "position": position,
-            "wheel": None, "robot_case": False}
+            "wheel": None, "robot_case": False, **plank}
+
+
+#: The planks' validity limits (dataset.validity), in the order a draw is checked.
+VALIDITY_REASONS = ("sag_above_max", "strain_above_max", "sag_below_min")
+
+
+def _valid_planks(cfg: dict, count: int, rng: np.random.Generator,
+                  rejected: dict) -> list[dict]:
+    """`count` random planks inside the validity limits. A draw outside them is counted in
+    `rejected` by reason and replaced by the next draw of the same generator, so the dataset
+    stays a function of the seed."""
+    limits = _get(cfg, "validity")
+    try:
+        max_sag_m = float(limits["max_deflection_m"])
+        max_strain = float(limits["max_bending_strain"])
+        min_sag_m = float(limits["min_deflection_voxels"]) * float(cfg["grid"]["pitch_m"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"dataset.validity is malformed: {exc!r}") from None
+    if not 0 <= min_sag_m < max_sag_m or not max_strain > 0:
+        raise ConfigError(f"dataset.validity: need 0 <= min_deflection_voxels x pitch < "
+                          f"max_deflection_m and a positive max_bending_strain, got {limits!r}")
+    for reason in VALIDITY_REASONS:
+        rejected.setdefault(reason, 0)
+    accepted: list[dict] = []
+    # A limit that rejects nearly every draw is a config error, not an endless loop.
+    attempts = 50 * count + 100
+    while len(accepted) < count:
+        if attempts == 0:
+            raise ConfigError(f"dataset.validity rejects nearly every plank drawn "
+                              f"({sum(rejected.values())} rejected for {len(accepted)} kept): "
+                              f"widen the limits or narrow dataset.body's ranges")
+        attempts -= 1
+        case = _random_case(cfg, rng)
+        reason = _validity_failure(cfg, case, max_sag_m, max_strain, min_sag_m)
+        if reason is None:
+            accepted.append(case)
+        else:
+            rejected[reason] += 1
+    return accepted
+
+
+def plank_sag_and_strain(cfg: dict, case: dict) -> tuple[float, float]:
+    """(small-strain max sag m, peak bending strain) of a drawn plank by Euler-Bernoulli:
+    the sag under the load patch; the strain at the point-load moment F a b / L, which
+    bounds the patch's."""
+    body = cfg["body"]
+    length, width = float(body["length_m"]), float(body["width_m"])
+    thickness, modulus = case["thickness_m"], case["youngs_modulus_pa"]
+    position = length / 2 if case["position"] == "midspan" else float(case["position"])
+    second_moment = width * thickness**3 / 12.0
+    patch = float(_get(cfg["load"], "patch_m", "dataset.load")[0])
+    sag_m, _ = beam_max_deflection_m(length, case["force_n"], position, modulus, second_moment,
+                                     patch_length_m=patch, n_samples=401)
+    moment = case["force_n"] * position * (length - position) / length
+    return sag_m, moment * (thickness / 2) / (modulus * second_moment)
+
+
+def _validity_failure(cfg, case, max_sag_m, max_strain, min_sag_m) -> str | None:
+    sag_m, strain = plank_sag_and_strain(cfg, case)
+    if sag_m > max_sag_m:
+        return "sag_above_max"
+    if strain > max_strain:
+        return "strain_above_max"
+    if sag_m < min_sag_m:
+        return "sag_below_min"
+    return None
+
+
+def held_out_bands(cfg: dict, case: dict) -> list[str]:
+    """The condition fields whose held-out band (dataset.held_out) holds this case's value."""
+    bands = cfg.get("held_out") or {}
+    hits = []
+    for name in bands:
+        low, high = _range(bands, name, "dataset.held_out")
+        value = case.get(name)
+        if value is not None and low <= float(value) <= high:
+            hits.append(name)
+    return hits
 
 
 def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> list[str]:
@@ -242,12 +353,16 @@ def _assign_splits(cfg: dict, cases: list[dict], rng: np.random.Generator) -> li
     for i, case in enumerate(cases):
         if held_out and any(abs(case["length_m"] - h) < 1e-9 for h in held_out):
             splits[i] = "test"
+        elif held_out_bands(cfg, case):
+            splits[i] = "test"
         else:
             free.append(i)
     order = rng.permutation(len(free))
     n_val = int(round(val_fraction * len(free)))
-    # With held-out lengths the test split is those lengths only (generalisation, paper §IV-C).
-    n_test = 0 if held_out else int(round(test_fraction * len(free)))
+    # With held-out lengths the test split is those lengths only (generalisation, paper §IV-C);
+    # with held-out bands (planks) the bands and the named planks, so validation, and the
+    # margin calibrated on it, comes from the training bands.
+    n_test = 0 if held_out or cfg.get("held_out") else int(round(test_fraction * len(free)))
     for rank, j in enumerate(order):
         splits[free[j]] = "val" if rank < n_val else ("test" if rank < n_val + n_test else "train")
     return splits
@@ -261,7 +376,23 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
     # Optional mesh settings (BridgeScene: elements_along/across/through).
     mesh = dict(cfg.get("fem") or {})
     length = float(case["length_m"] if case["length_m"] is not None else _first(body["length_m"]))
-    thickness = _thickness(body, material)
+    extra_meta = {}
+    if "youngs_modulus_pa" in case:
+        # A drawn plank: a material of its own, Poisson's ratio from dataset.body.
+        thickness = float(case["thickness_m"])
+        material = Material("plank", float(case["youngs_modulus_pa"]),
+                            float(_get(body, "poisson_ratio", "dataset.body")),
+                            float(_get(body, "density_kg_m3", "dataset.body")),
+                            "drawn by the planks dataset (conf/dataset/planks.yaml)")
+        extra_meta["held_out"] = held_out_bands(cfg, case)
+    elif is_planks(cfg):
+        # A named plank (the paper's): the table's material at its configured thickness.
+        thickness = _thickness(_get(cfg, "cases"), material, "dataset.cases")
+        extra_meta["held_out"] = held_out_bands(
+            cfg, {"youngs_modulus_pa": get_material(material).youngs_modulus_pa,
+                  "thickness_m": thickness})
+    else:
+        thickness = _thickness(body, material)
     force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
     position = length / 2 if case["position"] == "midspan" else float(case["position"])
     scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
@@ -269,18 +400,19 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
     if payload is None:
         # Random samples: the payload a Turtlebot 2 would need for this force (robot-equivalent).
         payload = force / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
-    return SampleSpec(name, split, scene, float(payload), noise_seed, bool(case["robot_case"]))
+    return SampleSpec(name, split, scene, float(payload), noise_seed, bool(case["robot_case"]),
+                      extra_meta)
 
 
 def _first(value):
     return value[0] if isinstance(value, (list, tuple)) else value
 
 
-def _thickness(body: dict, material: str) -> float:
-    thickness = body["thickness_m"]
+def _thickness(body: dict, material: str, where: str = "dataset.body") -> float:
+    thickness = _get(body, "thickness_m", where)
     if isinstance(thickness, dict):
         if material not in thickness:
-            raise ConfigError(f"dataset.body.thickness_m has no entry for material {material!r}")
+            raise ConfigError(f"{where}.thickness_m has no entry for material {material!r}")
         return float(thickness[material])
     return float(thickness)
 
@@ -350,6 +482,9 @@ def _sample(spec: SampleSpec, solution: Solution, grid: GridSpec, view: ViewConf
     scene = spec.scene
     condition: dict[str, float | str] = {"material": scene.material.name,
                                          "force_n": float(scene.force_n)}
+    if "held_out" in spec.extra_meta:  # a planks sample: the plank in physical units
+        condition = {"youngs_modulus_pa": float(scene.material.youngs_modulus_pa),
+                     "thickness_m": float(scene.thickness_m), "force_n": float(scene.force_n)}
     if scene.kind == "foam":
         condition.update(wheel=scene.wheel, thickness_m=float(scene.thickness_m))
     else:
@@ -468,14 +603,21 @@ def simulate_dataset(dataset_cfg, out_dir, seed: int, n_jobs: int = 1, overwrite
         raise ConfigError(f"dataset.truncation_voxels must be positive, got {truncation!r}")
     record_timings = bool(_get(cfg, "record_timings"))
     samples_per_shard = int(_get(cfg, "samples_per_shard"))
-    paths = plan_paths(cfg, int(seed))
+    rejected: dict[str, int] = {}
+    paths = plan_paths(cfg, int(seed), rejected)
     check_fits_grid([spec for path in paths for spec in path], grid)
     fields = condition_fields(cfg)
+    provenance = _provenance(cfg, seed, record_timings)
+    if is_planks(cfg):
+        # How many draws the validity limits replaced, by reason (docs/physics.md).
+        provenance["rejected"] = dict(rejected)
+        log.info("planks rejected and redrawn: " + ", ".join(
+            f"{reason} {count}" for reason, count in rejected.items()))
     summary = _SummaryCollector(grid)
     start = time.perf_counter()
     samples = _run_parallel(paths, grid, view, truncation, record_timings, int(n_jobs), progress)
     path = write_dataset(out_dir, summary.watch(samples), grid, fields,
-                         provenance=_provenance(cfg, seed, record_timings),
+                         provenance=provenance,
                          samples_per_shard=samples_per_shard,
                          overwrite=overwrite)
     report = summary.report(time.perf_counter() - start, n_jobs)

@@ -163,6 +163,37 @@ def generalisation_markdown(table: dict, methods: list[str]) -> list[str]:
     return lines
 
 
+def planks_markdown(table: dict, methods: list[str]) -> list[str]:
+    """The held-out planks per band (error, verdicts, coverage), then the named planks."""
+    lines = ["Test planks inside a held-out band of E or t (training never saw them): mean "
+             "|predicted - FEM| max deflection, point verdicts matching the FEM (FEM-unsafe "
+             "called safe), and a calibrated method's interval coverage and safe / unsafe / "
+             "uncertain counts.", "",
+             "| planks | n | method | error (vox / cm) | verdicts right | FEM-unsafe called "
+             "safe | coverage | safe / unsafe / uncertain |", "|---|---|---|---|---|---|---|---|"]
+    for entry in table.get("held_out", {}).values():
+        for method in methods:
+            verdicts = entry["verdicts"].get(method) or {}
+            interval = entry["intervals"].get(method)
+            counts = (f"{interval['verdicts']['safe']} / {interval['verdicts']['unsafe']} / "
+                      f"{interval['verdicts']['uncertain']}") if interval else "—"
+            coverage = (None if interval is None or interval.get("coverage") is None
+                        else 100 * interval["coverage"])
+            called = (f"{interval['fem_unsafe_called_safe']} (interval), "
+                      f"{verdicts.get('fem_unsafe_called_safe')} (point)" if interval
+                      else str(verdicts.get("fem_unsafe_called_safe", "—")))
+            lines.append(
+                f"| {entry['label']} | {entry['n']} | {method} | "
+                f"{_fmt(entry['error_vox'].get(method))} / {_fmt(entry['error_cm'].get(method))} "
+                f"| {verdicts.get('correct', '—')}/{verdicts.get('cases', '—')} | {called} | "
+                f"{_fmt(coverage, 1)}{'%' if coverage is not None else ''} | {counts} |")
+    named = table.get("named")
+    if named and any(c["n"] for c in named.get("cells", {}).values()):
+        lines += ["", "The paper's two planks (named points of the test split) through the "
+                  "planks model:", ""] + table_i_markdown(named, methods)
+    return lines
+
+
 def scenario_markdown(metrics_json: dict) -> list[str]:
     tables = metrics_json.get("scenario_tables", {})
     methods = _method_order(metrics_json.get("methods", {}))
@@ -176,6 +207,9 @@ def scenario_markdown(metrics_json: dict) -> list[str]:
     if "generalisation" in tables:
         lines += ["### Generalisation to unseen lengths (paper §IV-C)", ""] + \
             generalisation_markdown(tables["generalisation"], methods)
+    if "planks" in tables:
+        lines += ["### Held-out planks (beyond the paper)", ""] + planks_markdown(
+            tables["planks"], methods)
     if not lines:
         lines = [f"No paper table: scenario `{metrics_json.get('scenario')}` is none of the "
                  f"paper's ({', '.join(scenarios.SCENARIOS)}).", ""]
@@ -256,6 +290,11 @@ def targets(experiments: dict[str, dict]) -> list[dict]:
             out.append({"target": f"{name}: safety verdicts right for the four paper cases",
                         "measured": f"{correct['correct']}/{correct['cases']} (of 4)",
                         "met": correct["cases"] == 4 and correct["correct"] == 4})
+        for row in scenarios.planks_targets(tables.get("planks", {})):
+            measured = row["measured"]
+            out.append({"target": f"{name}: {row['target']}",
+                        "measured": _fmt(measured, 3) if measured is not None else "—",
+                        "met": row["met"]})
         for entry in tables.get("generalisation", {}).values():
             error = entry.get("error_vox", {}).get("gan")
             if entry.get("paper_error_vox") is None:

@@ -118,7 +118,9 @@ def evaluate_experiment(cfg) -> dict:
         "deflection_error_vox": summaries["gan"].get("deflection_error_vox_mean"),
         "deflection_error_cm": scale(summaries["gan"].get("deflection_error_m_mean"), 100),
         "methods": summaries, "gan_vs_baselines": margins_over_baselines(summaries),
-        "scenario_tables": scenarios.scenario_tables(scenario, all_rows, clearance_m),
+        "scenario_tables": scenarios.scenario_tables(
+            scenario, all_rows, clearance_m,
+            calibrations={name: g.calibration for name, g in loaded.items()}),
         "intervals": coverage_tables({name: g.calibration for name, g in loaded.items()},
                                      result.rows, clearance_m),
         "environment": environment_info(),

@@ -83,6 +83,25 @@ def _generalisation_rows(table: dict) -> list[dict]:
             for entry in sorted(table.values(), key=lambda e: e["length_m"])]
 
 
+def _planks_rows(table: dict) -> list[dict]:
+    """Beyond the paper: the held-out planks' error and verdicts (no paper numbers)."""
+    rows = []
+    for entry in table.get("held_out", {}).values():
+        label = entry["label"]
+        rows.append(_row("planks (beyond the paper)",
+                         f"max-deflection error (voxels), {label} planks (n={entry['n']})", 2,
+                         None, entry["error_vox"].get("gan"),
+                         entry["error_vox"].get("autoencoder")))
+
+        def right(method, entry=entry):
+            verdicts = entry["verdicts"].get(method)
+            return f"{verdicts['correct']}/{verdicts['cases']}" if verdicts else None
+        rows.append(_row("planks (beyond the paper)",
+                         f"safety verdicts matching the FEM, {label} planks", 0, None,
+                         right("gan"), right("autoencoder")))
+    return rows
+
+
 def results_digest(experiments: dict[str, dict], environment: dict | None,
                    profile: str | None, code: str | None) -> dict:
     """The README's rows from every experiment's metrics.json, with the CPU and the code that
@@ -97,6 +116,8 @@ def results_digest(experiments: dict[str, dict], environment: dict | None,
             rows += _foam_rows(tables["foam"])
         if "generalisation" in tables:
             rows += _generalisation_rows(tables["generalisation"])
+        if "planks" in tables:
+            rows += _planks_rows(tables["planks"])
     profiles = sorted({str(m.get("profile")) for m in experiments.values()})
     return {"source": "the report stage, from `reports/eval/*/metrics.json`", "code": code,
             "profile": profile or ", ".join(profiles) or None,

@@ -2,14 +2,15 @@
 
 A row is a plain dict for one (test sample, method): `method`, `scene`, `material`,
 `payload_kg`, `load_position_m`, `length_m`, `wheel`, `predicted_max_m` (the method's max
-deflection or sink), `fem_max_m` (FEM continuous truth) and `pitch_m`. Tables are nested dicts
-of plain numbers so they go straight into metrics.json.
+deflection or sink), `fem_max_m` (FEM continuous truth) and `pitch_m`; planks rows also carry
+`youngs_modulus_pa`, `thickness_m` and `held_out` (the held-out bands the plank lies in).
+Tables are nested dicts of plain numbers so they go straight into metrics.json.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -237,15 +238,104 @@ def _errors(rows: list[dict], methods: list[str]) -> dict:
     return {"error_vox": vox, "error_cm": cm}
 
 
+#: Held-out-planks targets: mean max-deflection error, verdicts right, interval coverage.
+PLANKS_TARGET_ERROR_VOX = 0.15
+PLANKS_TARGET_VERDICTS = 0.95
+PLANKS_TARGET_COVERAGE = 0.85
+#: Labels of the held-out bands (dataset.held_out fields).
+BAND_LABELS = {"youngs_modulus_pa": "E band", "thickness_m": "t band"}
+
+
+def planks_table(rows: list[dict], calibrations: Mapping | None = None,
+                 clearance_m: float = CLEARANCE_M) -> dict:
+    """The held-out planks (every test plank inside a held-out band of E or t) and the paper's
+    two planks through the planks model.
+
+    Per group (each band, and all held-out planks): the mean |predicted - FEM| max deflection
+    (voxels, cm), the point verdicts matching the FEM, the FEM-unsafe planks called safe; for a
+    calibrated method its interval coverage and three-way verdicts (`coverage_summary`:
+    uncertain is no error). `named` is Table I on the named planks (`bridge_table`)."""
+    # here, not at the top: the report stage's markdown reads this module without the models
+    from defonet.evaluation.coverage import coverage_summary
+
+    methods = methods_of(rows)
+    calibrations = calibrations or {}
+    held = [r for r in rows if r.get("held_out")]
+    groups = {"all": held}
+    for band in sorted({b for r in held for b in r["held_out"]}):
+        groups[band] = [r for r in held if band in r["held_out"]]
+    out = {}
+    for name, group in groups.items():
+        entry = {"label": "all held-out" if name == "all" else BAND_LABELS.get(name, name),
+                 "n": len([r for r in group if methods and r["method"] == methods[0]]),
+                 **_errors(group, methods), "verdicts": {}, "intervals": {}}
+        for method in methods:
+            mine = _finite([r for r in group if r["method"] == method])
+            right = sum(is_safe(r["predicted_max_m"], clearance_m) == is_safe(r["fem_max_m"],
+                                                                              clearance_m)
+                        for r in mine)
+            missed = sum(is_safe(r["predicted_max_m"], clearance_m)
+                         and not is_safe(r["fem_max_m"], clearance_m) for r in mine)
+            entry["verdicts"][method] = {"correct": int(right), "cases": len(mine),
+                                         "fem_unsafe_called_safe": int(missed)}
+            calibration = calibrations.get(method)
+            if calibration is not None and mine:
+                entry["intervals"][method] = coverage_summary(calibration, mine, clearance_m)
+        out[name] = entry
+    named = [r for r in rows if r.get("robot_case")]
+    return {"held_out": out, "named": bridge_table(named, clearance_m=clearance_m),
+            "clearance_m": clearance_m}
+
+
+def planks_targets(table: dict, method: str = "gan") -> list[dict]:
+    """The held-out planks' targets, each {target, measured, met} (met None: not measured)."""
+    entry = table.get("held_out", {}).get("all")
+    if not entry or not entry.get("n"):
+        return []
+    error = entry["error_vox"].get(method)
+    verdicts = entry["verdicts"].get(method) or {}
+    interval = entry["intervals"].get(method)
+    out = [{"target": f"held-out planks: max-deflection error <= {PLANKS_TARGET_ERROR_VOX} voxel",
+            "measured": error,
+            "met": None if error is None or not math.isfinite(error)
+            else error <= PLANKS_TARGET_ERROR_VOX}]
+    if interval is not None:
+        counts = interval["verdicts"]
+        judged = counts.get("safe", 0) + counts.get("unsafe", 0) + counts.get("uncertain", 0)
+        wrong = interval["fem_unsafe_called_safe"] + interval["fem_safe_called_unsafe"]
+        share = (judged - wrong) / judged if judged else None
+        out.append({"target": f"held-out planks: verdicts not wrong >= "
+                              f"{PLANKS_TARGET_VERDICTS:.0%}, no FEM-unsafe called safe",
+                    "measured": share,
+                    "met": None if share is None else (
+                        share >= PLANKS_TARGET_VERDICTS
+                        and interval["fem_unsafe_called_safe"] == 0)})
+        coverage = interval.get("coverage")
+        out.append({"target": f"held-out planks: interval coverage >= "
+                              f"{PLANKS_TARGET_COVERAGE:.0%}",
+                    "measured": coverage,
+                    "met": None if coverage is None else coverage >= PLANKS_TARGET_COVERAGE})
+    elif verdicts.get("cases"):
+        share = verdicts["correct"] / verdicts["cases"]
+        out.append({"target": f"held-out planks: point verdicts right >= "
+                              f"{PLANKS_TARGET_VERDICTS:.0%}, no FEM-unsafe called safe",
+                    "measured": share,
+                    "met": share >= PLANKS_TARGET_VERDICTS
+                    and verdicts["fem_unsafe_called_safe"] == 0})
+    return out
+
+
 #: The paper's three experiments (§IV), each with its own table(s).
 SCENARIOS = ("bridge", "foam", "generalisation")
+#: Scenarios beyond the paper with a table of their own.
+BEYOND_PAPER = ("planks",)
 
 
 def paper_scenario(configured: str, scenes: set[str]) -> str | None:
     """The paper scenario whose tables a report adds: the configured one, else the one the
     samples' simulated scene implies; None for data of another kind (imported COMSOL sweeps),
     whose bodies and loads no paper table describes."""
-    if configured in SCENARIOS:
+    if configured in SCENARIOS or configured in BEYOND_PAPER:
         return configured
     if scenes == {"foam"}:
         return "foam"
@@ -255,8 +345,11 @@ def paper_scenario(configured: str, scenes: set[str]) -> str | None:
 
 
 def scenario_tables(scenario: str | None, rows: list[dict],
-                    clearance_m: float = CLEARANCE_M) -> dict:
-    """The table(s) for one scenario: "bridge", "foam" or "generalisation" (none otherwise)."""
+                    clearance_m: float = CLEARANCE_M, calibrations: Mapping | None = None) -> dict:
+    """The table(s) for one scenario: "bridge", "foam", "generalisation" or "planks" (none
+    otherwise). `calibrations` (method → Calibration or None) give planks its coverage."""
+    if scenario == "planks":
+        return {"planks": planks_table(rows, calibrations, clearance_m)}
     if scenario == "bridge":
         return {"table_i": bridge_table(rows, clearance_m=clearance_m)}
     if scenario == "foam":

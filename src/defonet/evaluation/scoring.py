@@ -68,6 +68,10 @@ def _sample_fields(entry: dict, pitch_m: float) -> dict:
         "wheel": meta.get("wheel", condition.get("wheel")),
         "robot_case": bool(meta.get("robot_case", False)),
         "pitch_m": pitch_m,
+        # planks: the plank in physical units and the held-out bands it lies in
+        "youngs_modulus_pa": meta.get("youngs_modulus_pa", condition.get("youngs_modulus_pa")),
+        "thickness_m": meta.get("thickness_m", condition.get("thickness_m")),
+        "held_out": list(meta.get("held_out") or []),
     }
 
 
