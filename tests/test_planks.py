@@ -1,0 +1,323 @@
+"""The planks scenario: any plank a robot meets, conditioned on its stiffness and thickness.
+
+The dataset draws E and t in range, rejects and counts the planks outside the small-strain
+model's validity, and keeps its held-out bands out of training and validation; the FEM agrees
+with Euler-Bernoulli at the range's corners; the material table has a source for every number
+and maps a name (and an override) to the expected condition; a tiny training learns that a
+stiffer plank sags less; the robot's CLI refuses what the model cannot answer in one line.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from defonet.config import compose
+from defonet.data import simulate as sim
+from defonet.data.conditions import build_encoder, untrained_levels
+from defonet.data.dataset import open_dataset
+from defonet.errors import ConfigError, UserError
+from defonet.physics import beam
+from defonet.physics.fem import solve
+from defonet.physics.materials import MATERIALS, PLANK_MATERIALS, Material, plank_condition
+from defonet.physics.scenes import BridgeScene
+from factories import tiny_train_overrides
+from predictor_support import run_cli
+
+#: The robot's world: the materials a plank table must name.
+TABLE = ("acrylic", "aluminium", "mdf", "osb", "pine", "plywood", "polycarbonate", "steel")
+
+
+def planks_cfg(*overrides: str) -> dict:
+    return sim._plain(compose("simulate", ["dataset=planks", *overrides]))["dataset"]
+
+
+# --- the dataset -----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def plan():
+    cfg = planks_cfg()
+    rejected: dict = {}
+    return cfg, sim.plan_samples(cfg, seed=0, rejected=rejected), rejected
+
+
+def test_planks_are_drawn_in_range_log_uniform_in_modulus(plan):
+    cfg, specs, _ = plan
+    drawn = [s for s in specs if not s.robot_case]
+    modulus = np.array([s.scene.material.youngs_modulus_pa for s in drawn])
+    thickness = np.array([s.scene.thickness_m for s in drawn])
+    assert len(specs) == cfg["n_samples"] and len(drawn) == cfg["n_samples"] - 12
+    assert 2e9 <= modulus.min() and modulus.max() <= 210e9
+    assert 0.003 <= thickness.min() and thickness.max() <= 0.015
+    assert all(s.scene.material.poisson_ratio == 0.3 for s in drawn)
+    # log-uniform: every decade-wide third of the log range holds planks, and both ends of
+    # the range are reached (the sag limits cut the soft-thin and stiff-thick corners only)
+    thirds = np.histogram(np.log(modulus), bins=3, range=(np.log(2e9), np.log(210e9)))[0]
+    assert thirds.min() >= 0.15 * len(drawn)
+    assert modulus.min() < 4e9 and modulus.max() > 100e9
+
+
+def test_out_of_validity_planks_are_rejected_counted_and_replaced_by_seed(plan, tmp_path):
+    cfg, specs, rejected = plan
+    pitch = cfg["grid"]["pitch_m"]
+    assert rejected["sag_above_max"] > 0 and rejected["sag_below_min"] > 0
+    for spec in specs:
+        if spec.robot_case:
+            continue
+        case = {"thickness_m": spec.scene.thickness_m, "force_n": spec.scene.force_n,
+                "youngs_modulus_pa": spec.scene.material.youngs_modulus_pa,
+                "position": spec.scene.load_position_m}
+        sag_m, strain = sim.plank_sag_and_strain(cfg, case)
+        assert 0.1 * pitch <= sag_m <= 0.06 and strain <= 0.01
+    again: dict = {}
+    assert [s.scene for s in sim.plan_samples(cfg, 0, again)] == [s.scene for s in specs]
+    assert again == rejected
+    # a strain limit inside the range rejects by strain too, and nothing beyond it is kept
+    strict = planks_cfg("dataset.validity.max_bending_strain=0.002")
+    counted: dict = {}
+    kept = sim.plan_samples(strict, 0, counted)
+    assert counted["strain_above_max"] > 0
+    assert max(sim.plank_sag_and_strain(strict, {
+        "thickness_m": s.scene.thickness_m, "force_n": s.scene.force_n,
+        "youngs_modulus_pa": s.scene.material.youngs_modulus_pa,
+        "position": s.scene.load_position_m})[1] for s in kept if not s.robot_case) <= 0.002
+    # limits no plank can meet are one config error, not an endless draw
+    with pytest.raises(ConfigError, match="rejects nearly every plank"):
+        sim.plan_samples(planks_cfg("dataset.body.youngs_modulus_pa=[200e9,210e9]",
+                                    "dataset.body.thickness_m=[0.014,0.015]",
+                                    "dataset.n_samples=20"), 0)
+
+
+def test_held_out_bands_and_named_planks_are_test_only(plan):
+    cfg, specs, _ = plan
+    splits = collections.Counter(s.split for s in specs)
+    assert splits["train"] > 100 and splits["val"] > 15
+    for spec in specs:
+        modulus, thickness = spec.scene.material.youngs_modulus_pa, spec.scene.thickness_m
+        in_band = 12e9 <= modulus <= 25e9 or 0.010 <= thickness <= 0.012
+        assert bool(spec.extra_meta["held_out"]) == in_band
+        if in_band or spec.robot_case:
+            assert spec.split == "test", spec.name
+        else:  # validation comes from the training bands; the test split is bands + names
+            assert spec.split in ("train", "val"), spec.name
+    named = {(s.scene.material.name, s.scene.thickness_m) for s in specs if s.robot_case}
+    assert named == {("plywood", 0.0055), ("aluminium", 0.005)}
+    assert sum(bool(s.extra_meta["held_out"]) for s in specs) > 40
+
+
+def test_a_simulated_planks_dataset_holds_physical_conditions_and_its_rejections(tmp_path):
+    cfg = planks_cfg("dataset.grid.resolution=16", "dataset.grid.pitch_m=0.04",
+                     "dataset.n_samples=5", "dataset.cases.payload_kg=[5.0]",
+                     "dataset.cases.load_position_m=[0.3]", "dataset.camera.width_px=80",
+                     "dataset.camera.height_px=60")
+    out = sim.simulate_dataset(cfg, tmp_path / "planks", seed=0, progress=False)
+    dataset = open_dataset(out)
+    fields = {f.name: f for f in dataset.condition_fields}
+    assert list(fields) == ["youngs_modulus_pa", "thickness_m", "force_n", "load_position_m"]
+    assert fields["youngs_modulus_pa"].scale == "log" and fields["thickness_m"].scale == "linear"
+    rejected = dataset.manifest["provenance"]["rejected"]
+    assert set(rejected) == set(sim.VALIDITY_REASONS) and rejected["sag_below_min"] > 0
+    matrix = dataset.condition_matrix()
+    for row, entry in zip(matrix, dataset.samples_meta, strict=True):
+        meta = entry["meta"]
+        assert row[0] == pytest.approx(meta["youngs_modulus_pa"], rel=1e-6)
+        assert row[1] == pytest.approx(meta["thickness_m"], rel=1e-6)
+        # the FEM truth agrees with the beam (3 %, the bridge's physics tolerance)
+        assert meta["max_deflection_m"] == pytest.approx(meta["beam_max_deflection_m"], rel=0.03)
+
+
+# --- the physics over the new range -----------------------------------------------------------
+
+@pytest.mark.parametrize("modulus_pa, thickness_m, force_n, position_m", [
+    (2e9, 0.003, 20.0, 0.1),       # softest and thinnest: ~3 cm of sag
+    (2e9, 0.015, 300.0, 0.3),      # softest, thickest
+    (210e9, 0.003, 300.0, 0.3),    # stiffest, thinnest
+    (210e9, 0.015, 300.0, 0.2),    # stiffest, thickest: a thick plate, shear matters most
+])
+def test_fem_matches_euler_bernoulli_at_the_corners_of_the_range(modulus_pa, thickness_m,
+                                                                force_n, position_m):
+    # A full-width strip load, as in tests/test_physics_fem.py: the case beam theory describes.
+    scene = BridgeScene(0.6, 0.3, thickness_m, Material("plank", modulus_pa, 0.3, 1000.0),
+                        force_n, position_m, load_patch_m=(0.04, 0.3))
+    solution = solve(scene)
+    expected_m, expected_x_m = beam.max_deflection_m(
+        0.6, force_n, position_m, modulus_pa, scene.second_moment_m4, patch_length_m=0.04)
+    assert solution.max_deflection_m == pytest.approx(expected_m, rel=0.03)
+    assert solution.max_deflection_x_m == pytest.approx(expected_x_m, abs=0.006)
+
+
+# --- the condition encoding -------------------------------------------------------------------
+
+def test_log_scale_encodes_decades_evenly_and_a_hat_node_in_a_held_out_band_goes_untrained(plan):
+    cfg, specs, _ = plan
+    fields = sim.condition_fields(cfg)
+    rows = np.array([[s.scene.material.youngs_modulus_pa, s.scene.thickness_m, s.scene.force_n,
+                      s.scene.load_position_m] for s in specs])
+    train = rows[[s.split == "train" for s in specs]]
+    mixed = build_encoder("hat", fields, rows, bins=16,
+                          kinds={"youngs_modulus_pa": "continuous", "thickness_m": "continuous"})
+    low, high = mixed.codes[0].low, mixed.codes[0].high
+    geometric_mean = math.sqrt(low * high)
+    probe = np.array([[low, 0.005, 100, 0.3], [geometric_mean, 0.005, 100, 0.3],
+                      [high, 0.005, 100, 0.3]])
+    assert mixed.encode(probe)[:, 0] == pytest.approx([0.0, 0.5, 1.0], abs=1e-6)
+    assert mixed.decode(mixed.encode(probe))[:, :2] == pytest.approx(probe[:, :2], rel=1e-5)
+    assert mixed.dim == 1 + 1 + 16 + 16
+    # the chosen encoding leaves nothing untrained; hat on E and t would, inside the bands
+    assert untrained_levels(mixed, train) == []
+    all_hat = build_encoder("hat", fields, rows, bins=16)
+    untrained = untrained_levels(all_hat, train)
+    assert any(u.startswith("thickness_m") for u in untrained), untrained
+    # a checkpoint's encoder round-trips the per-field kinds and the scale
+    again = type(mixed).from_dict(json.loads(json.dumps(mixed.to_dict())))
+    assert np.array_equal(again.encode(probe), mixed.encode(probe))
+    with pytest.raises(UserError, match=r"youngs_modulus_pa=1e\+12 Pa is outside the training "
+                                        r"range \[2\.\d+e\+09, 2\.\d+e\+11\]"):
+        mixed.encode(np.array([[1e12, 0.005, 100, 0.3]]))
+    with pytest.raises(ConfigError, match="condition.kinds.stiffness"):
+        build_encoder("hat", fields, rows, kinds={"stiffness": "continuous"})
+
+
+# --- the material table -----------------------------------------------------------------------
+
+def test_every_plank_material_has_its_numbers_and_sources():
+    assert set(TABLE) <= set(PLANK_MATERIALS)
+    for name in TABLE:
+        material = MATERIALS[name]
+        assert material.source and len(material.source) > 40, name
+        assert 1e9 < material.youngs_modulus_pa < 300e9, name
+        assert 0.2 <= material.poisson_ratio <= 0.4 and 300 < material.density_kg_m3 < 8000
+        assert 0.002 <= material.typical_thickness_m <= 0.02, name
+        # the source names a handbook, a standard or a data sheet (no bare numbers)
+        assert any(word in material.source for word in
+                   ("Handbook", "EN ", "data sheet", "ASM", "ISO")), name
+    assert MATERIALS["steel"].youngs_modulus_pa > MATERIALS["aluminium"].youngs_modulus_pa \
+        > MATERIALS["pine"].youngs_modulus_pa > MATERIALS["mdf"].youngs_modulus_pa \
+        > MATERIALS["polycarbonate"].youngs_modulus_pa
+
+
+def test_a_lookup_and_an_override_give_the_expected_condition():
+    assert plank_condition("mdf") == {"youngs_modulus_pa": 3.5e9, "thickness_m": 0.012}
+    assert plank_condition("mdf", thickness_m=0.009) == {"youngs_modulus_pa": 3.5e9,
+                                                          "thickness_m": 0.009}
+    assert plank_condition(None, 30e9, 0.004) == {"youngs_modulus_pa": 30e9,
+                                                  "thickness_m": 0.004}
+    for args, culprit in [(("unobtainium",), "unknown plank material 'unobtainium'"),
+                          (("mdf", None, -0.005), "thickness_m must be a positive number"),
+                          ((None, 30e9), "needs --thickness-m"),
+                          ((None, None, 0.005), "needs --material NAME or --youngs-modulus-pa"),
+                          ((None, -1e9, 0.005), "youngs_modulus_pa must be a positive")]:
+        with pytest.raises(UserError, match=culprit) as info:
+            plank_condition(*args)
+        assert "\n" not in str(info.value)
+
+
+# --- a tiny training and the robot's interface ------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_planks(tmp_path_factory):
+    """A few 16³ planks (E 8-80 GPa, 4-6 mm, loads that sag 0.1-1.5 voxels) and an
+    autoencoder trained on them."""
+    from defonet.training import train
+
+    work = tmp_path_factory.mktemp("planks")
+    cfg = planks_cfg("dataset.grid.resolution=16", "dataset.grid.pitch_m=0.04",
+                     "dataset.n_samples=26", "dataset.body.youngs_modulus_pa=[8.0e9,80.0e9]",
+                     "dataset.body.thickness_m=[0.004,0.006]", "dataset.load.force_n=[100.0,300.0]",
+                     "dataset.load.load_position_m=[0.2,0.4]", "~dataset.held_out",
+                     "dataset.cases.materials=[aluminium]", "dataset.cases.payload_kg=[5.0]",
+                     "dataset.cases.load_position_m=[0.3]", "dataset.val_fraction=0.2",
+                     "dataset.camera.width_px=80", "dataset.camera.height_px=60")
+    data = sim.simulate_dataset(cfg, work / "data", seed=0, progress=False)
+    overrides = [o for o in tiny_train_overrides(data, work) if o != "+experiment=bridge"]
+    train_cfg = compose("train", ["+experiment=planks", *overrides, "loss=autoencoder",
+                                  "trainer.max_epochs=30", "image_every_n_epochs=0",
+                                  "logger=none"])
+    train(train_cfg)
+    return data, work / "model" / "generator.pt", cfg
+
+
+def test_a_tiny_training_learns_that_a_stiffer_plank_sags_less(tiny_planks):
+    from defonet.geometry.readout import max_deflection
+    from defonet.models.checkpoint import load_generator
+
+    data, checkpoint, _ = tiny_planks
+    loaded = load_generator(checkpoint)
+    dataset = open_dataset(data)
+    assert [c.kind for c in loaded.encoder.codes] == ["continuous", "continuous", "", ""]
+    index = dataset.indices("train")[0]
+    arrays = dataset.arrays(index)
+    sags = {}
+    for modulus in (10e9, 25e9, 70e9):
+        raw = np.array([[modulus, 0.005, 250.0, 0.3]])
+        output = loaded.predict(arrays["input"][None], raw)[0]
+        sags[modulus] = max_deflection(arrays["undeformed_tsdf"], output, dataset.grid,
+                                       loaded.readout_kind).max_m
+    # the FEM: 3.6 cm, 1.4 cm and 0.5 cm (sag ~ 1/E); the model keeps the order
+    assert sags[10e9] > sags[25e9] > sags[70e9], sags
+    assert sags[10e9] - sags[70e9] > 0.01, sags
+
+
+@pytest.fixture(scope="module")
+def view(tiny_planks, tmp_path_factory):
+    """A depth PNG of an undeformed 5 mm plank from the dataset's camera, and its YAML."""
+    from defonet.geometry.depth import render_depth, save_depth_png
+
+    _, _, cfg = tiny_planks
+    folder = tmp_path_factory.mktemp("view")
+    scene = BridgeScene(0.6, 0.3, 0.005, "aluminium", 100.0, 0.3)
+    camera = sim.camera_for_scene(scene, sim.view_from_config(cfg))
+    png = save_depth_png(folder / "plank.png", render_depth(scene.undeformed_mesh(), camera))
+    camera_yaml = folder / "camera.yaml"
+    camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
+    return png, camera_yaml
+
+
+def _predict(tiny_planks, view, out, *plank):
+    png, camera_yaml = view
+    return ["predict", "--checkpoint", tiny_planks[1], "--depth", png, "--camera", camera_yaml,
+            "--payload-kg", "5", "--load-position-m", "0.3", "--json", out / "result.json",
+            "--precision", "fp32", *plank]
+
+
+def test_predict_takes_a_material_its_override_or_the_physical_values(tiny_planks, view, tmp_path,
+                                                                      capsys):
+    for plank, expected in [
+        (["--material", "aluminium"], {"youngs_modulus_pa": 69e9, "thickness_m": 0.005}),
+        (["--material", "aluminium", "--thickness-m", "0.0045"],
+         {"youngs_modulus_pa": 69e9, "thickness_m": 0.0045}),
+        (["--youngs-modulus-pa", "3e10", "--thickness-m", "0.005"],
+         {"youngs_modulus_pa": 3e10, "thickness_m": 0.005}),
+    ]:
+        code, out, err = run_cli(_predict(tiny_planks, view, tmp_path, *plank), capsys)
+        assert code == 0, err
+        result = json.loads((tmp_path / "result.json").read_text())
+        assert {k: result["condition"][k] for k in expected} == expected
+        assert result["verdict"]["status"] in ("safe", "unsafe", "uncertain")
+    code, out, err = run_cli(["assess-bridge", "--checkpoint", tiny_planks[1], "--depth",
+                              view[0], "--camera", view[1], "--material", "aluminium",
+                              "--thickness-m", "0.0045", "--payload-kg", "5", "10",
+                              "--load-position-m", "0.25", "0.3", "0.35", "--precision", "fp32"],
+                             capsys)
+    assert code == 0, err
+    assert "aluminium, t=0.0045 m" in out and len(out.strip().splitlines()) == 2 + 2 * 3
+
+
+@pytest.mark.parametrize("plank, culprit", [
+    (["--material", "mdf"], "youngs_modulus_pa=3.5e+09 Pa is outside the training range [8"),
+    (["--youngs-modulus-pa", "3e10", "--thickness-m", "0.012"],
+     "thickness_m=0.012 m is outside the training range [0.004"),
+    (["--material", "unobtainium"], "unknown plank material 'unobtainium'"),
+    (["--material", "aluminium", "--thickness-m", "-0.005"],
+     "thickness_m must be a positive number, got -0.005"),
+])
+def test_predict_refuses_what_the_planks_model_cannot_answer_in_one_line(
+        tiny_planks, view, tmp_path, capsys, plank, culprit):
+    code, out, err = run_cli(_predict(tiny_planks, view, tmp_path, *plank), capsys)
+    assert code == 2 and culprit in err, err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "result.json").exists()
