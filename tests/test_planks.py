@@ -10,6 +10,7 @@ stiffer plank sags less; the robot's CLI refuses what the model cannot answer in
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import math
 
@@ -221,23 +222,24 @@ def test_a_lookup_and_an_override_give_the_expected_condition():
 
 @pytest.fixture(scope="module")
 def tiny_planks(tmp_path_factory):
-    """A few 16³ planks (E 8-80 GPa, 4-6 mm, loads that sag 0.1-1.5 voxels) and an
-    autoencoder trained on them."""
+    """A few 16³ planks of a 0.3 m span on 2 cm voxels, 3.2 mm thick, loaded at mid-span
+    (E 3-30 GPa and 200-300 N: sags of 0.4-3 voxels), and an autoencoder trained on them. The
+    thickness and the load position stay fixed: two dozen samples teach one trend, not four."""
     from defonet.training import train
 
     work = tmp_path_factory.mktemp("planks")
-    cfg = planks_cfg("dataset.grid.resolution=16", "dataset.grid.pitch_m=0.04",
-                     "dataset.n_samples=26", "dataset.body.youngs_modulus_pa=[8.0e9,80.0e9]",
-                     "dataset.body.thickness_m=[0.004,0.006]", "dataset.load.force_n=[100.0,300.0]",
-                     "dataset.load.load_position_m=[0.2,0.4]", "~dataset.held_out",
-                     "dataset.cases.materials=[aluminium]", "dataset.cases.payload_kg=[5.0]",
-                     "dataset.cases.load_position_m=[0.3]", "dataset.val_fraction=0.2",
+    cfg = planks_cfg("dataset.grid.resolution=16", "dataset.grid.pitch_m=0.02",
+                     "dataset.grid.origin_m=[-0.0125,-0.1625,-0.1625]", "dataset.body.length_m=0.3",
+                     "dataset.n_samples=40", "dataset.body.youngs_modulus_pa=[3.0e9,30.0e9]",
+                     "dataset.body.thickness_m=[0.0032,0.0032]", "dataset.load.force_n=[200.0,300.0]",
+                     "dataset.load.load_position_m=[0.15,0.15]", "~dataset.held_out",
+                     "~dataset.cases", "dataset.val_fraction=0.2",
                      "dataset.camera.width_px=80", "dataset.camera.height_px=60")
     data = sim.simulate_dataset(cfg, work / "data", seed=0, progress=False)
     overrides = [o for o in tiny_train_overrides(data, work) if o != "+experiment=bridge"]
     train_cfg = compose("train", ["+experiment=planks", *overrides, "loss=autoencoder",
-                                  "trainer.max_epochs=30", "image_every_n_epochs=0",
-                                  "logger=none"])
+                                  "condition.bins=4", "optim.lr_gamma=1.0", "trainer.max_epochs=80",
+                                  "image_every_n_epochs=0", "logger=none"])
     train(train_cfg)
     return data, work / "model" / "generator.pt", cfg
 
@@ -253,25 +255,27 @@ def test_a_tiny_training_learns_that_a_stiffer_plank_sags_less(tiny_planks):
     index = dataset.indices("train")[0]
     arrays = dataset.arrays(index)
     sags = {}
-    for modulus in (10e9, 25e9, 70e9):
-        raw = np.array([[modulus, 0.005, 250.0, 0.3]])
+    for modulus in (5e9, 10e9, 25e9):
+        raw = np.array([[modulus, 0.0032, 250.0, 0.15]])
         output = loaded.predict(arrays["input"][None], raw)[0]
         sags[modulus] = max_deflection(arrays["undeformed_tsdf"], output, dataset.grid,
                                        loaded.readout_kind).max_m
-    # the FEM: 3.6 cm, 1.4 cm and 0.5 cm (sag ~ 1/E); the model keeps the order
-    assert sags[10e9] > sags[25e9] > sags[70e9], sags
-    assert sags[10e9] - sags[70e9] > 0.01, sags
+    # beam theory: 4.9, 2.5 and 1.0 cm (sag ~ 1/E); the model keeps the order
+    assert sags[5e9] > sags[10e9] > sags[25e9], sags
+    assert sags[5e9] - sags[25e9] > 0.01, sags
 
 
 @pytest.fixture(scope="module")
 def view(tiny_planks, tmp_path_factory):
-    """A depth PNG of an undeformed 5 mm plank from the dataset's camera, and its YAML."""
+    """A depth PNG of an undeformed 3.2 mm plank from the dataset's camera, and its YAML."""
     from defonet.geometry.depth import render_depth, save_depth_png
 
     _, _, cfg = tiny_planks
     folder = tmp_path_factory.mktemp("view")
-    scene = BridgeScene(0.6, 0.3, 0.005, "aluminium", 100.0, 0.3)
-    camera = sim.camera_for_scene(scene, sim.view_from_config(cfg))
+    scene = BridgeScene(0.3, 0.3, 0.0032, "pine", 200.0, 0.15)
+    # the robot's full-size frame: enough points for the readout's 3x3 columns
+    full = dataclasses.replace(sim.view_from_config(cfg), width_px=320, height_px=240)
+    camera = sim.camera_for_scene(scene, full)
     png = save_depth_png(folder / "plank.png", render_depth(scene.undeformed_mesh(), camera))
     camera_yaml = folder / "camera.yaml"
     camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
@@ -281,40 +285,44 @@ def view(tiny_planks, tmp_path_factory):
 def _predict(tiny_planks, view, out, *plank):
     png, camera_yaml = view
     return ["predict", "--checkpoint", tiny_planks[1], "--depth", png, "--camera", camera_yaml,
-            "--payload-kg", "5", "--load-position-m", "0.3", "--json", out / "result.json",
+            "--force-n", "250", "--load-position-m", "0.15", "--json", out / "result.json",
             "--precision", "fp32", *plank]
 
 
-def test_predict_takes_a_material_its_override_or_the_physical_values(tiny_planks, view, tmp_path,
-                                                                      capsys):
+def test_predict_takes_a_material_with_its_override_or_the_physical_values(
+        tiny_planks, view, tmp_path, capsys):
     for plank, expected in [
-        (["--material", "aluminium"], {"youngs_modulus_pa": 69e9, "thickness_m": 0.005}),
-        (["--material", "aluminium", "--thickness-m", "0.0045"],
-         {"youngs_modulus_pa": 69e9, "thickness_m": 0.0045}),
-        (["--youngs-modulus-pa", "3e10", "--thickness-m", "0.005"],
-         {"youngs_modulus_pa": 3e10, "thickness_m": 0.005}),
+        (["--material", "pine", "--thickness-m", "0.0032"],
+         {"youngs_modulus_pa": 10e9, "thickness_m": 0.0032}),
+        (["--youngs-modulus-pa", "2e10", "--thickness-m", "0.0032"],
+         {"youngs_modulus_pa": 2e10, "thickness_m": 0.0032}),
     ]:
         code, out, err = run_cli(_predict(tiny_planks, view, tmp_path, *plank), capsys)
         assert code == 0, err
         result = json.loads((tmp_path / "result.json").read_text())
         assert {k: result["condition"][k] for k in expected} == expected
+        # the sag is read off the view, and the verdict follows it
+        assert 0 < result["max_deflection_m"] < 0.1
         assert result["verdict"]["status"] in ("safe", "unsafe", "uncertain")
     code, out, err = run_cli(["assess-bridge", "--checkpoint", tiny_planks[1], "--depth",
-                              view[0], "--camera", view[1], "--material", "aluminium",
-                              "--thickness-m", "0.0045", "--payload-kg", "5", "10",
-                              "--load-position-m", "0.25", "0.3", "0.35", "--precision", "fp32"],
-                             capsys)
+                              view[0], "--camera", view[1], "--material", "pine",
+                              "--thickness-m", "0.0032", "--payload-kg", "15", "20",
+                              "--load-position-m", "0.15", "--precision", "fp32"], capsys)
     assert code == 0, err
-    assert "aluminium, t=0.0045 m" in out and len(out.strip().splitlines()) == 2 + 2 * 3
+    lines = out.strip().splitlines()
+    assert "pine, t=0.0032 m" in lines[0] and len(lines) == 2 + 2
+    # the heavier payload sags the same plank more
+    assert float(lines[3].split()[2]) > float(lines[2].split()[2]), out
 
 
 @pytest.mark.parametrize("plank, culprit", [
-    (["--material", "mdf"], "youngs_modulus_pa=3.5e+09 Pa is outside the training range [8"),
-    (["--youngs-modulus-pa", "3e10", "--thickness-m", "0.012"],
-     "thickness_m=0.012 m is outside the training range [0.004"),
+    # the table's pine board is 18 mm: outside the model's planks, refused, not extrapolated
+    (["--material", "pine"], "thickness_m=0.018 m is outside the training range [0.003"),
+    (["--material", "steel"], "youngs_modulus_pa=2e+11 Pa is outside the training range [3"),
     (["--material", "unobtainium"], "unknown plank material 'unobtainium'"),
-    (["--material", "aluminium", "--thickness-m", "-0.005"],
-     "thickness_m must be a positive number, got -0.005"),
+    (["--material", "pine", "--thickness-m", "-0.003"],
+     "thickness_m must be a positive number, got -0.003"),
+    (["--youngs-modulus-pa", "2e10"], "--youngs-modulus-pa needs --thickness-m"),
 ])
 def test_predict_refuses_what_the_planks_model_cannot_answer_in_one_line(
         tiny_planks, view, tmp_path, capsys, plank, culprit):
