@@ -329,3 +329,59 @@ def test_predict_refuses_what_the_planks_model_cannot_answer_in_one_line(
     code, out, err = run_cli(_predict(tiny_planks, view, tmp_path, *plank), capsys)
     assert code == 2 and culprit in err, err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "result.json").exists()
+
+
+# --- the evaluation's held-out-planks table ---------------------------------------------------
+
+def _row(method, sample, predicted_m, fem_m, held_out=(), robot_case=False, material="plank",
+         payload_kg=None, position_m=0.3):
+    return {"method": method, "sample": sample, "scene": "bridge", "material": material,
+            "payload_kg": payload_kg, "load_position_m": position_m, "robot_case": robot_case,
+            "predicted_max_m": predicted_m, "fem_max_m": fem_m, "pitch_m": 0.01,
+            "held_out": list(held_out)}
+
+
+def test_the_held_out_planks_table_scores_errors_verdicts_and_coverage():
+    from defonet.evaluation import scenarios
+    from defonet.evaluation.markdown import scenario_markdown
+    from defonet.evaluation.results import results_digest
+    from defonet.models.calibration import Calibration
+
+    rows = [
+        # E band: 1 mm and 3 mm errors; the second plank is FEM-unsafe and predicted safe
+        _row("gan", "p1", 0.011, 0.010, ["youngs_modulus_pa"]),
+        _row("gan", "p2", 0.014, 0.017, ["youngs_modulus_pa"]),
+        # t band: exact
+        _row("gan", "p3", 0.004, 0.004, ["thickness_m"]),
+        # not held out (a training-band plank), and a named paper plank
+        _row("gan", "p4", 0.030, 0.001),
+        _row("gan", "n1", 0.020, 0.0207, robot_case=True, material="plywood", payload_kg=5.0),
+    ]
+    absolute = Calibration(alpha=0.1, score="absolute", scale_floor_m=0.0, quantile=0.002, n=20,
+                           split="val", samples=("v1",))
+    table = scenarios.scenario_tables("planks", rows, calibrations={"gan": absolute})["planks"]
+    held = table["held_out"]
+    assert set(held) == {"all", "youngs_modulus_pa", "thickness_m"}
+    assert held["all"]["n"] == 3 and held["youngs_modulus_pa"]["n"] == 2
+    assert held["all"]["error_vox"]["gan"] == pytest.approx((0.1 + 0.3 + 0.0) / 3)
+    assert held["youngs_modulus_pa"]["error_cm"]["gan"] == pytest.approx(0.2)
+    assert held["all"]["verdicts"]["gan"] == {"correct": 2, "cases": 3,
+                                              "fem_unsafe_called_safe": 1}
+    interval = held["all"]["intervals"]["gan"]
+    # +-2 mm holds p1 and p3, not p2 (3 mm off): 2 of 3
+    assert interval["coverage"] == pytest.approx(2 / 3)
+    # p2's interval (12-16 mm) straddles the 15 mm clearance: uncertain, not a wrong "safe"
+    assert interval["verdicts"] == {"safe": 2, "unsafe": 0, "uncertain": 1}
+    assert interval["fem_unsafe_called_safe"] == 0
+    named = table["named"]["cells"]["plywood_payload5kg_at30cm"]
+    assert named["n"] == 1 and named["rmse_cm"]["gan"] == pytest.approx(0.07)
+    targets = {t["target"]: t for t in scenarios.planks_targets(table)}
+    # 0.13 voxel mean error, no verdict wrong (uncertain is none), coverage 67 % < 85 %
+    assert [t["met"] for t in targets.values()] == [True, True, False]
+    text = "\n".join(scenario_markdown({"scenario_tables": {"planks": table},
+                                        "methods": {"gan": {}}}))
+    assert "Held-out planks" in text and "E band" in text and "66.7%" in text
+    digest = results_digest({"planks": {"scenario_tables": {"planks": table}}}, {}, "cpu", None)
+    measures = [r["measure"] for r in digest["rows"]]
+    assert "max-deflection error (voxels), E band planks (n=2)" in measures
+    assert scenarios.paper_scenario("planks", {"bridge"}) == "planks"
