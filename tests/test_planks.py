@@ -173,7 +173,8 @@ def test_log_scale_encodes_decades_evenly_and_a_hat_node_in_a_held_out_band_goes
     assert untrained_levels(mixed, train) == []
     all_hat = build_encoder("hat", fields, rows, bins=16)
     untrained = untrained_levels(all_hat, train)
-    assert any(u.startswith("thickness_m") for u in untrained), untrained
+    assert any(u.startswith("thickness_m at 0.01") for u in untrained), untrained
+    assert any(u.startswith("youngs_modulus_pa at 1.") for u in untrained), untrained
     # a checkpoint's encoder round-trips the per-field kinds and the scale
     again = type(mixed).from_dict(json.loads(json.dumps(mixed.to_dict())))
     assert np.array_equal(again.encode(probe), mixed.encode(probe))
