@@ -14,7 +14,7 @@ from defonet.errors import ConfigError, UserError
 from defonet.training import validate_config
 
 ROOT = Path(__file__).resolve().parents[1]
-EXPERIMENTS = ["bridge", "foam", "generalisation"]
+EXPERIMENTS = ["bridge", "foam", "generalisation", "planks"]
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
