@@ -386,3 +386,21 @@ def test_the_held_out_planks_table_scores_errors_verdicts_and_coverage():
     measures = [r["measure"] for r in digest["rows"]]
     assert "max-deflection error (voxels), E band planks (n=2)" in measures
     assert scenarios.paper_scenario("planks", {"bridge"}) == "planks"
+
+
+def test_a_bridge_checkpoint_refuses_a_modulus_it_was_not_trained_on(tmp_path, capsys):
+    from predictor_support import roi_flat, tiny_checkpoint, write_view
+
+    png, camera_yaml = write_view(tmp_path)
+    checkpoint = tiny_checkpoint(tmp_path / "generator.pt")
+    argv = ["predict", "--checkpoint", checkpoint, "--depth", png, "--camera", camera_yaml,
+            "--payload-kg", "5", "--load-position-m", "0.3", "--roi", *roi_flat()]
+    code, out, err = run_cli([*argv, "--material", "plywood", "--youngs-modulus-pa", "5e9"],
+                             capsys)
+    assert code == 2 and "not conditioned on a Young's modulus" in err
+    assert len(err.strip().splitlines()) == 1
+    # its categorical material, as before
+    code, out, err = run_cli([*argv, "--material", "plywood"], capsys)
+    assert code == 0 and "material=plywood" in out, err
+    code, out, err = run_cli([*argv, "--material", "mdf"], capsys)
+    assert code == 2 and "material='mdf' is not one the model was trained on" in err
