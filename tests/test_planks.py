@@ -404,3 +404,21 @@ def test_a_bridge_checkpoint_refuses_a_modulus_it_was_not_trained_on(tmp_path, c
     assert code == 0 and "material=plywood" in out, err
     code, out, err = run_cli([*argv, "--material", "mdf"], capsys)
     assert code == 2 and "material='mdf' is not one the model was trained on" in err
+
+
+def test_the_paper_planks_through_the_planks_model_are_held_to_the_bridge_model():
+    from defonet.evaluation.markdown import named_planks_target, targets_markdown
+
+    def cells(rmse_cm):
+        return {"cells": {f"c{i}": {"n": 1, "rmse_cm": {"gan": v}} for i, v in enumerate(rmse_cm)}}
+
+    bridge = {"grid": {"pitch_m": 0.01}, "scenario_tables": {"table_i": cells([0.1, 0.3])}}
+    close = {"grid": {"pitch_m": 0.01},
+             "scenario_tables": {"planks": {"named": cells([0.2, 0.3]), "held_out": {}}}}
+    far = {"grid": {"pitch_m": 0.01},
+           "scenario_tables": {"planks": {"named": cells([0.4, 0.3]), "held_out": {}}}}
+    # bridge 0.2 voxel; planks 0.25 (within 0.05) and 0.35 (not)
+    assert named_planks_target({"bridge": bridge, "planks": close})[0]["met"] is True
+    assert named_planks_target({"bridge": bridge, "planks": far})[0]["met"] is False
+    assert named_planks_target({"planks": far}) == []
+    assert "0.350 vs 0.200 vox" in "\n".join(targets_markdown({"bridge": bridge, "planks": far}))

@@ -306,8 +306,41 @@ def targets(experiments: dict[str, dict]) -> list[dict]:
     return out
 
 
+#: The paper's planks through the planks model: at most this much worse than the bridge model.
+NAMED_PLANKS_MARGIN_VOX = 0.05
+
+
+def _table_i_error_vox(data: dict, table: dict | None, method: str = "gan") -> float | None:
+    """Mean of a Table I's per-cell RMSE, in voxels of the experiment's grid."""
+    pitch_m = (data.get("grid") or {}).get("pitch_m")
+    values = [c["rmse_cm"].get(method) for c in (table or {}).get("cells", {}).values()
+              if c.get("n")]
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    if not values or not pitch_m:
+        return None
+    return float(sum(values) / len(values) / (100 * pitch_m))
+
+
+def named_planks_target(experiments: dict[str, dict]) -> list[dict]:
+    """The paper's planks through the planks model against the bridge model's Table I."""
+    bridge = next((d for d in experiments.values()
+                   if "table_i" in d.get("scenario_tables", {})), None)
+    planks = next((d for d in experiments.values()
+                   if "planks" in d.get("scenario_tables", {})), None)
+    if bridge is None or planks is None:
+        return []
+    ours = _table_i_error_vox(planks, planks["scenario_tables"]["planks"].get("named"))
+    theirs = _table_i_error_vox(bridge, bridge["scenario_tables"]["table_i"])
+    if ours is None or theirs is None:
+        return []
+    return [{"target": f"planks: the paper's planks within {NAMED_PLANKS_MARGIN_VOX} voxel of "
+                       f"the bridge model (Table I RMSE)",
+             "measured": f"{_fmt(ours, 3)} vs {_fmt(theirs, 3)} vox",
+             "met": ours <= theirs + NAMED_PLANKS_MARGIN_VOX}]
+
+
 def targets_markdown(experiments: dict[str, dict]) -> list[str]:
-    rows = targets(experiments)
+    rows = targets(experiments) + named_planks_target(experiments)
     if not rows:
         return []
     lines = ["## Targets", "", "| target | measured | met |", "|---|---|---|"]
