@@ -422,3 +422,30 @@ def test_the_paper_planks_through_the_planks_model_are_held_to_the_bridge_model(
     assert named_planks_target({"bridge": bridge, "planks": far})[0]["met"] is False
     assert named_planks_target({"planks": far}) == []
     assert "0.350 vs 0.200 vox" in "\n".join(targets_markdown({"bridge": bridge, "planks": far}))
+
+
+def test_the_route_planner_conditions_a_planks_model_on_the_maps_plank(tmp_path):
+    import types
+
+    from defonet.planning.safety import Estimate
+    from defonet.predictor import model_deformation
+
+    calls = []
+
+    class Recorder:
+        """Answers like a Predictor and keeps what it was asked."""
+
+        def predict(self, depth, camera, **kwargs):
+            calls.append(kwargs)
+            return types.SimpleNamespace(max_deflection_m=0.01, condition=kwargs)
+
+        def estimate(self, sag_m, condition):
+            return Estimate(sag_m)
+
+    region = types.SimpleNamespace(name="shelf", kind="bridge", material="pine",
+                                   thickness_m=0.012, span_m=0.6,
+                                   params={"view": {"depth": "d.png", "camera": "c.yaml"}})
+    deformation = model_deformation({"bridge": Recorder()}, tmp_path)
+    assert deformation(region, 5.0).deflection_m == 0.01
+    assert calls[0]["material"] == "pine" and calls[0]["thickness_m"] == 0.012
+    assert calls[0]["load_position_m"] == 0.3

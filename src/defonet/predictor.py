@@ -525,9 +525,11 @@ def model_deformation(predictors: Mapping[str, Predictor], map_dir: str | Path,
         position = view.get("load_position_m",
                             region.span_m / 2 if region.kind == "bridge" else None)
         # Foam: the sink around each wheel's contact, predicted separately (paper §IV-B);
-        # the board's thickness comes from the map.
+        # the board's thickness comes from the map, and so does a plank's where the map
+        # gives it (a planks model's condition; a bridge model has no thickness field).
         wheels = ("castor", "side") if region.kind == "foam" else (None,)
-        extra = {"thickness_m": region.thickness_m} if region.kind == "foam" else {}
+        extra = ({"thickness_m": region.thickness_m}
+                 if region.kind == "foam" or region.thickness_m is not None else {})
         results = [
             predictor.predict(map_dir / view["depth"], map_dir / view["camera"],
                               material=region.material, payload_kg=payload_kg,
