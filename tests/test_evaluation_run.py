@@ -172,7 +172,8 @@ def eval_cfg(tmp_path, dataset, tracking_uri, experiment="bridge"):
                      "out_dir": str(tmp_path / "reports" / "eval" / experiment),
                      "scenario": experiment, "clearance_m": 0.015, "batch_size": 4,
                      "profile_cases": 3, "render_cases": 1, "profile": "tiny",
-                     "tracking_uri": tracking_uri},
+                     "tracking_uri": tracking_uri,
+                     "training_report_dir": str(tmp_path / "reports" / "training")},
     })
 
 
@@ -206,6 +207,12 @@ def test_evaluate_experiment_writes_metrics_plots_summary_and_logs_to_mlflow(
     assert table["cells"]["plywood_payload0kg_at10cm"]["n"] == 1
     assert set(table["verdicts_correct"]) >= {"gan", "no_deformation", "euler_bernoulli"}
     assert set(stored["gan_vs_baselines"]) >= {"no_deformation", "autoencoder", "euler_bernoulli"}
+    # One record per scored model, its test figures those of metrics.json.
+    records = tmp_path / "reports" / "training"
+    assert sorted(p.name for p in records.iterdir()) == ["bridge.json", "bridge_ae.json"]
+    record = json.loads((records / "bridge.json").read_text())
+    assert record["dataset_hash"] == bridge_dataset.hash
+    assert record["test"]["deflection_error_vox_mean"] == stored["deflection_error_vox"]
 
     with open(out / "plots" / "profiles.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
