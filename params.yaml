@@ -56,7 +56,7 @@ autoencoders:
     overrides: ""
   planks_ae:
     experiment: planks
-    max_epochs: 20
+    max_epochs: 24
     overrides: ""
 
 # What `train` fits: the three paper experiments' IcGANs and the planks one, each an adversarial

@@ -22,7 +22,5 @@ condition:
     thickness_m: continuous
 # Annealed over the fixed budget (x0.85 a epoch after the first): the last epochs take small
 # steps, so the exported model sits on a plateau, not on a lucky epoch of a noisy curve.
-optim:
-  lr_gamma: 0.85
 trainer:
   max_epochs: 12
