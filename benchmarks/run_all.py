@@ -11,7 +11,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHMARKS = ("bench_fem.py", "bench_model.py", "bench_predict.py", "bench_scale.py")
+BENCHMARKS = ("bench_fem.py", "bench_model.py", "bench_predict.py", "bench_scale.py",
+              "bench_train.py")
 
 
 def main() -> int:

@@ -136,7 +136,7 @@ def test_learning_rate_schedule_is_the_papers_then_an_optional_exponential_decay
     from defonet.models.settings import OptimSpec
 
     paper = OptimSpec(lr_initial=5e-4, lr_initial_epochs=1, lr_gamma=1.0, lr=1e-4, beta1=0.5,
-                      beta2=0.999, critic_lr=None, ema_decay=0.0)
+                      beta2=0.999, critic_lr=None, ema_decay=0.0, fused=True)
     assert [paper.generator_lr(e) for e in range(3)] == [5e-4, 1e-4, 1e-4]
     decayed = replace(paper, lr_gamma=0.5)
     assert decayed.generator_lr(0) == 5e-4  # the initial epochs are not decayed

@@ -11,3 +11,6 @@ critic_lr: null
 # Exponential moving average of the generator's weights (0 = off; not in the paper): validation,
 # the exported generator and the calibration use the average. Horizon ~1/(1 - decay) steps.
 ema_decay: 0.999
+# Adam's fused CPU/GPU kernel: one pass over all parameters instead of a few per tensor
+# (~8 % of a CPU autoencoder step, benchmarks/bench_train.py); false = the per-tensor one.
+fused: true

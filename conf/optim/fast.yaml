@@ -15,3 +15,6 @@ beta2: 0.999
 # foam epoch) fits a capped run of a few hundred steps; the foam IcGAN's weights oscillated by
 # 0.6–1.4 voxel of validation error between consecutive epochs without it.
 ema_decay: 0.98
+# Adam's fused CPU/GPU kernel: one pass over all parameters instead of a few per tensor
+# (~8 % of a CPU autoencoder step, benchmarks/bench_train.py); false = the per-tensor one.
+fused: true

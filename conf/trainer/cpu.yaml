@@ -8,6 +8,13 @@ max_time: null
 deterministic: true
 precision: 32
 threads: null
+# The convolutions' input layout: channels_last_3d (oneDNN's blocked kernels, no reorder per
+# call; benchmarks/bench_train.py) or contiguous. The weights keep their layout either way.
+memory_format: channels_last_3d
+# `deterministic` makes torch fill every new tensor with NaN (a guard against reading
+# uninitialised memory); no kernel here reads it, and the fill cost ~17 % of a CPU autoencoder
+# step (benchmarks/bench_train.py). Weights stay bit-identical run to run without it.
+fill_uninitialized_memory: false
 log_every_n_steps: 10
 check_val_every_n_epoch: 1
 limit_train_batches: null

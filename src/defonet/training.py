@@ -449,7 +449,8 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
         check_resume_identity(model_dir, identity)
     module = IcGAN(model_cfg, OmegaConf.to_container(cfg.loss, resolve=True),
                    OmegaConf.to_container(cfg.optim, resolve=True),
-                   condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m)
+                   condition_dim=datamodule.encoder.dim, pitch_m=datamodule.grid.pitch_m,
+                   trainer_cfg=OmegaConf.to_container(cfg.trainer, resolve=True))
     if "distill" in cfg:
         spec = _distill_spec(cfg)
         module.distil_from(load_teacher(spec, datamodule.grid, datamodule.encoder), spec.weight)

@@ -3,9 +3,10 @@
 It opens the dataset (checksums verified, so a corrupt shard is refused before training),
 refuses a grid that does not match the model, fits the condition encoder on the dataset's
 condition domain (every split: conditions are inputs, not labels), warns when a local encoding
-has levels no training sample reaches, and serves batches of tensors. Samples are unpacked on
-demand from the dataset's shard cache (bit-packed occupancy, float16 grids), so memory stays
-at the size of the shards.
+has levels no training sample reaches, and serves batches of tensors. With `in_memory` each
+sample is unpacked once into tensors of its stored precision (bool occupancy, float16 grids)
+and only widened to float32 per batch; without it, samples are unpacked on demand from the
+dataset's shard cache (bit-packed occupancy), so memory stays at the size of the shards.
 """
 
 from __future__ import annotations
@@ -33,21 +34,34 @@ class SplitView(TorchDataset):
     """One split of a dataset as torch samples (dict of tensors)."""
 
     def __init__(self, dataset: Dataset, indices: Sequence[int], encoder: ConditionEncoder,
-                 with_tsdf: bool):
+                 with_tsdf: bool, in_memory: bool = False):
         self.dataset = dataset
         self.indices = list(indices)
         self.with_tsdf = with_tsdf
         raw = dataset.condition_matrix(self.indices)
         self.raw_conditions = raw
         self.encoded = encoder.encode(raw) if len(self.indices) else np.zeros((0, encoder.dim))
+        self.keys = GRID_KEYS + (TSDF_KEYS if with_tsdf else ())
+        # The unpacked grids in their stored precision (the float16 values widen to float32
+        # exactly), so a batch is the same bits as one unpacked on demand.
+        self.kept = [self._stored(i) for i in range(len(self.indices))] if in_memory else None
+
+    def _stored(self, item: int) -> dict[str, torch.Tensor]:
+        arrays = self.dataset.arrays(self.indices[item])
+        return {key: torch.from_numpy(np.ascontiguousarray(
+            arrays[key] if arrays[key].dtype == bool else arrays[key].astype(np.float16)))
+            for key in self.keys}
 
     def __len__(self) -> int:
         return len(self.indices)
 
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
-        arrays = self.dataset.arrays(self.indices[item])
-        keys = GRID_KEYS + (TSDF_KEYS if self.with_tsdf else ())
-        out = {key: torch.from_numpy(np.asarray(arrays[key], dtype=np.float32)) for key in keys}
+        if self.kept is not None:
+            out = {key: grid.float() for key, grid in self.kept[item].items()}
+        else:
+            arrays = self.dataset.arrays(self.indices[item])
+            out = {key: torch.from_numpy(np.asarray(arrays[key], dtype=np.float32))
+                   for key in self.keys}
         out["condition"] = torch.from_numpy(self.encoded[item].astype(np.float32))
         out["raw_condition"] = torch.from_numpy(self.raw_conditions[item].astype(np.float32))
         out["index"] = torch.tensor(self.indices[item])
@@ -70,6 +84,7 @@ class DefoDataModule(L.LightningDataModule):
         val_split: str = "val",
         seed: int = 0,
         max_train_samples: int | None = None,
+        in_memory: bool = False,
     ):
         super().__init__()
         self.path = Path(path)
@@ -84,6 +99,7 @@ class DefoDataModule(L.LightningDataModule):
         self.val_split = val_split
         self.seed = int(seed)
         self.max_train_samples = max_train_samples
+        self.in_memory = bool(in_memory)
         self.dataset: Dataset | None = None
         self.encoder: ConditionEncoder | None = None
 
@@ -103,6 +119,7 @@ class DefoDataModule(L.LightningDataModule):
             val_split=str(data.get("val_split", "val")),
             seed=int(cfg.seed),
             max_train_samples=data.get("max_train_samples"),
+            in_memory=bool(data.in_memory),
         )
 
     # Everything is cheap and deterministic, so every process runs it (DDP-safe, no downloads).
@@ -146,8 +163,8 @@ class DefoDataModule(L.LightningDataModule):
                 stacklevel=2)
         self.dataset = dataset
         with_tsdf = dataset.has_tsdf
-        self.train_set = SplitView(dataset, train, self.encoder, with_tsdf)
-        self.val_set = SplitView(dataset, val, self.encoder, with_tsdf)
+        self.train_set = SplitView(dataset, train, self.encoder, with_tsdf, self.in_memory)
+        self.val_set = SplitView(dataset, val, self.encoder, with_tsdf, self.in_memory)
 
     @property
     def grid(self):

@@ -35,7 +35,7 @@ from defonet.models.losses import (
     tsdf_l1,
     weighted_bce,
 )
-from defonet.models.settings import LossSpec, OptimSpec
+from defonet.models.settings import LossSpec, OptimSpec, TrainerSpec
 
 
 def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -49,7 +49,7 @@ def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 class IcGAN(L.LightningModule):
     def __init__(self, model_cfg: Mapping, loss_cfg: Mapping, optim_cfg: Mapping,
-                 condition_dim: int, pitch_m: float = 1.0):
+                 condition_dim: int, pitch_m: float = 1.0, trainer_cfg: Mapping | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.automatic_optimization = False
@@ -58,6 +58,13 @@ class IcGAN(L.LightningModule):
         self.loss = LossSpec.from_config(self.loss_cfg)
         self.optim = OptimSpec.from_config(dict(optim_cfg))
         self.pitch_m = float(pitch_m)
+        # How the step runs (input layout, the deterministic mode's NaN fill): conf/trainer;
+        # None (a module built outside `train`) runs contiguous and leaves torch's flags alone.
+        self.run_spec = None if trainer_cfg is None else TrainerSpec.from_config(dict(trainer_cfg))
+        self.memory_format = (torch.channels_last_3d if self.run_spec is not None
+                              and self.run_spec.memory_format == "channels_last_3d"
+                              else torch.contiguous_format)
+        self._fill_before: bool | None = None
         self._teacher = None  # models.distill, set by distil_from
         self.generator = build_generator(self.model_cfg, condition_dim)
         self.tsdf_head = self.generator.spec.tsdf_head
@@ -86,6 +93,13 @@ class IcGAN(L.LightningModule):
     def forward(self, occupancy: torch.Tensor, condition: torch.Tensor) -> dict[str, torch.Tensor]:
         return self.generator(occupancy, condition)
 
+    def _laid_out(self, grid: torch.Tensor) -> torch.Tensor:
+        """A (B, C, R, R, R) convolution input in the configured layout: oneDNN then runs its
+        channels-last kernels throughout (each layer's output keeps the input's layout)."""
+        if self.memory_format is torch.contiguous_format:
+            return grid
+        return grid.contiguous(memory_format=self.memory_format)
+
     def _fake_channels(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
         channels = [torch.sigmoid(out["logits"])]
         if self.tsdf_head:
@@ -99,7 +113,7 @@ class IcGAN(L.LightningModule):
         return torch.stack(channels, dim=1)
 
     def _score(self, x: torch.Tensor, output: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        return self.critic(torch.cat([x.unsqueeze(1), output], dim=1), c)
+        return self.critic(self._laid_out(torch.cat([x.unsqueeze(1), output], dim=1)), c)
 
     def _gan_scale(self, fake: torch.Tensor) -> float:
         """Keep β meaning the same at every resolution: L_AE is a *mean* over N output values
@@ -138,6 +152,14 @@ class IcGAN(L.LightningModule):
     def on_fit_start(self) -> None:
         if self._teacher is not None:
             self._teacher.to(self.device)
+        if self.run_spec is not None and not self.run_spec.fill_uninitialized_memory:
+            self._fill_before = torch.utils.deterministic.fill_uninitialized_memory
+            torch.utils.deterministic.fill_uninitialized_memory = False
+
+    def on_fit_end(self) -> None:
+        if self._fill_before is not None:  # the flag is process-wide: put it back
+            torch.utils.deterministic.fill_uninitialized_memory = self._fill_before
+            self._fill_before = None
 
     def predicted_occupancy(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
         if self.tsdf_head:
@@ -163,8 +185,9 @@ class IcGAN(L.LightningModule):
         if self.generator_ema is None:
             return
         decay = self.optim.ema_decay_at(int(self.ema_updates))
-        for averaged, current in zip(self.generator_ema.parameters(), self.generator.parameters()):
-            averaged.lerp_(current, 1.0 - decay)
+        # One foreach call over all tensors: the same lerp per element as a loop of lerp_.
+        torch._foreach_lerp_(list(self.generator_ema.parameters()),
+                             list(self.generator.parameters()), 1.0 - decay)
         for averaged, current in zip(self.generator_ema.buffers(), self.generator.buffers()):
             averaged.copy_(current)
         self.ema_updates += 1
@@ -173,8 +196,11 @@ class IcGAN(L.LightningModule):
     def configure_optimizers(self):
         betas = (self.optim.beta1, self.optim.beta2)
         lr = self.optim.lr_initial
-        opt_g = torch.optim.Adam(self.generator.parameters(), lr=lr, betas=betas)
-        opt_d = torch.optim.Adam(self.critic.parameters(), lr=self.critic_lr(lr), betas=betas)
+        # fused=None is torch's choice (foreach), what `optim.fused: false` means
+        fused = True if self.optim.fused else None
+        opt_g = torch.optim.Adam(self.generator.parameters(), lr=lr, betas=betas, fused=fused)
+        opt_d = torch.optim.Adam(self.critic.parameters(), lr=self.critic_lr(lr), betas=betas,
+                                 fused=fused)
         return [opt_g, opt_d]
 
     def current_lr(self) -> float:
@@ -222,7 +248,7 @@ class IcGAN(L.LightningModule):
         # One generator forward serves the critic steps and the generator step: the critic
         # steps do not change the generator, so a second forward would recompute the same
         # values (it cost ~12 % of an IcGAN step on CPU).
-        out = self.generator(x, c)
+        out = self.generator(self._laid_out(x.unsqueeze(1)), c)
         if self.adversarial:
             fake = self._fake_channels({k: v.detach() for k, v in out.items()})
             self.critic.requires_grad_(True)

@@ -15,6 +15,8 @@ from defonet.data.dataset import SPLITS, TEST_SPLIT
 from defonet.models.calibration import SCORES
 from defonet.models.losses import INTERPOLATION
 
+MEMORY_FORMATS = ("channels_last_3d", "contiguous")
+
 
 @dataclass(frozen=True)
 class LossSpec(FromConfig):
@@ -72,6 +74,8 @@ class OptimSpec(FromConfig):
     #: decay of the generator's exponential moving average (0 = off): validation, the exported
     #: generator and the calibration use the averaged weights
     ema_decay: float
+    #: Adam's fused kernel (one pass over all parameters) instead of the per-tensor one
+    fused: bool
 
     def __post_init__(self) -> None:
         for name in ("lr", "lr_initial"):
@@ -118,9 +122,15 @@ class TrainerSpec(FromConfig):
     #: wall-clock cap "DD:HH:MM:SS" (a capped run is no longer bit-reproducible); None = none
     max_time: str | None
     deterministic: bool
+    #: Lightning's precision, or "auto": bf16-mixed on a CPU with native bf16, else 32
     precision: int | str
     #: torch CPU threads; None = torch's default
     threads: int | None
+    #: the layout of the convolutions' input: channels_last_3d or contiguous
+    memory_format: str
+    #: with `deterministic`, torch fills every new tensor with NaN to expose reads of
+    #: uninitialised memory; false skips that debugging aid (results stay bit-identical)
+    fill_uninitialized_memory: bool
     log_every_n_steps: int
     check_val_every_n_epoch: int
     limit_train_batches: int | float | None
@@ -134,10 +144,22 @@ class TrainerSpec(FromConfig):
         require(self.num_nodes >= 1, f"trainer.num_nodes={self.num_nodes} must be >= 1")
         require(self.threads is None or self.threads >= 1,
                 f"trainer.threads={self.threads} must be >= 1 or null")
+        require(self.memory_format in MEMORY_FORMATS,
+                f"trainer.memory_format={self.memory_format!r} is not one of "
+                f"{list(MEMORY_FORMATS)}")
         require(self.enable_progress_bar in (True, False, "auto"),
                 f"trainer.enable_progress_bar={self.enable_progress_bar!r} is not true, false "
                 "or auto")
 
+
+    def resolved_precision(self) -> int | str:
+        """`auto`: bf16 autocast (fp32 master weights) on a CPU with native bf16 units, where
+        it measured faster; fp32 elsewhere (emulated bf16 is ~20x slower) and on GPUs."""
+        if self.precision != "auto":
+            return self.precision
+        from defonet import hardware
+
+        return "bf16-mixed" if self.accelerator == "cpu" and hardware.native_bf16() else 32
 
     def lightning_kwargs(self, progress_bar: bool) -> dict:
         """The `lightning.Trainer` arguments (no sanity validation: the first real validation
@@ -145,7 +167,7 @@ class TrainerSpec(FromConfig):
         kwargs = dict(accelerator=self.accelerator, devices=self.devices,
                       num_nodes=self.num_nodes, strategy=self.strategy,
                       max_epochs=self.max_epochs, deterministic=self.deterministic,
-                      precision=self.precision, log_every_n_steps=self.log_every_n_steps,
+                      precision=self.resolved_precision(), log_every_n_steps=self.log_every_n_steps,
                       check_val_every_n_epoch=self.check_val_every_n_epoch,
                       enable_progress_bar=progress_bar,
                       enable_model_summary=self.enable_model_summary, num_sanity_val_steps=0)

@@ -1,0 +1,220 @@
+"""Time a training step on this CPU: the current step configuration against the one the
+pipeline trained with before (batch 2, fp32, contiguous, NaN-filled fresh memory, per-tensor
+Adam, samples unpacked per epoch, critic at 64³), for the IcGAN and the autoencoder.
+
+    .venv/bin/python benchmarks/bench_train.py                  # ~2-3 min on 2 cores
+    .venv/bin/python benchmarks/bench_train.py --rounds 6 --extra "data.batch_size=8"
+
+Every variant runs the real training code: `defonet.training`'s datamodule over a synthetic 64³
+dataset on disk, `IcGAN.training_step` under a Lightning Trainer (deterministic, as the
+pipeline), with the slim model of the CPU profile. The variants take turns, a few steps each
+per round, so each sees the same share of a busy machine; a step is the wall time from one
+batch's end to the next (data loading included), and the table gives the best round's median.
+FLOPs are counted with torch's FlopCounterMode over `gp_every` steps (so the lazy gradient
+penalty's share is averaged in). Writes reports/bench_train.{md,json}. A benchmark, never a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback
+from omegaconf import OmegaConf
+from torch.utils.flop_counter import FlopCounterMode
+
+from defonet import hardware
+from defonet.config import compose
+from defonet.data.dataset import ConditionField, Sample, write_dataset
+from defonet.errors import UserError, one_line
+from defonet.geometry.grid import GridSpec
+from defonet.models.icgan import IcGAN
+from defonet.models.settings import TrainerSpec
+from defonet.training import DefoDataModule
+
+ROOT = Path(__file__).resolve().parents[1]
+R = 64
+FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
+          ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
+#: The step as the pipeline ran it at 1a42e77 (before these options existed).
+OLD = ("trainer.precision=32", "trainer.memory_format=contiguous",
+       "trainer.fill_uninitialized_memory=true", "optim.fused=false", "data.in_memory=false")
+LOSSES = ("icgan", "autoencoder")
+
+
+def synthetic_dataset(folder: Path, n_train: int) -> Path:
+    """A plank whose top sags by a condition-dependent amount: 64³, TSDFs, like the bridge."""
+    rng = np.random.default_rng(0)
+    z = np.arange(R) + 0.5
+    samples = []
+    for i in range(n_train + 2):
+        sag = rng.uniform(0, 4)
+        top = 32 - sag * np.sin(np.pi * (np.arange(R) + 0.5) / R)[:, None, None]
+        distance = np.broadcast_to(z[None, None, :] - top, (R, R, R))
+        tsdf = np.clip(distance, -3, 3).astype(np.float32)
+        fraction = np.clip(0.5 - distance, 0, 1).astype(np.float32)
+        binary = fraction > 0.5
+        view = np.zeros_like(binary)
+        view[:, :, 31] = True
+        samples.append(Sample(
+            name=f"s{i:03d}", split="train" if i < n_train else "val", input_occupancy=view,
+            target_fraction=fraction, target_binary=binary, undeformed_fraction=fraction,
+            undeformed_binary=binary,
+            condition={"material": ("plywood", "aluminium")[i % 2], "force_n": 20 + 10.0 * i,
+                       "load_position_m": 0.1 + 0.01 * i},
+            target_tsdf=tsdf, undeformed_tsdf=tsdf))
+    return write_dataset(folder / "data", samples, GridSpec(R, (0.0, 0.0, 0.0), 0.01), FIELDS)
+
+
+class StepTimes(Callback):
+    """Wall seconds from the previous batch's end (or the epoch's start) to this batch's end."""
+
+    def __init__(self):
+        self.times: list[float] = []
+        self.cpu_times: list[float] = []
+        self._last = self._last_cpu = 0.0
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        self._last, self._last_cpu = time.perf_counter(), time.process_time()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        now, cpu = time.perf_counter(), time.process_time()
+        self.times.append(now - self._last)
+        self.cpu_times.append(cpu - self._last_cpu)
+        self._last, self._last_cpu = now, cpu
+
+
+class Variant:
+    def __init__(self, name: str, loss: str, overrides: list[str], data: Path, work: Path):
+        self.name, self.loss = name, loss
+        self.cfg = compose("train", ["+experiment=bridge", f"loss={loss}", f"data.path={data}",
+                                     "logger=none", "trainer.max_time=null",
+                                     f"paths.model_dir={work / 'model'}",
+                                     *overrides])
+        cfg = self.cfg
+        torch.manual_seed(0)
+        self.datamodule = DefoDataModule.from_config(cfg, need_tsdf=True)
+        self.datamodule.setup("fit")
+        self.module = IcGAN(OmegaConf.to_container(cfg.model, resolve=True),
+                            OmegaConf.to_container(cfg.loss, resolve=True),
+                            OmegaConf.to_container(cfg.optim, resolve=True),
+                            condition_dim=self.datamodule.encoder.dim,
+                            trainer_cfg=OmegaConf.to_container(cfg.trainer, resolve=True))
+        self.spec = TrainerSpec.from_config(OmegaConf.to_container(cfg.trainer, resolve=True))
+        self.batch = int(cfg.data.batch_size)
+        self.rounds: list[list[float]] = []
+        self.cpu_rounds: list[list[float]] = []
+        self.flops_per_step = 0.0
+
+    def fit(self, steps: int, timer: Callback | None = None) -> None:
+        trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=1, logger=False,
+                            deterministic=self.spec.deterministic,
+                            precision=self.spec.resolved_precision(),
+                            limit_train_batches=steps, limit_val_batches=0,
+                            num_sanity_val_steps=0, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False,
+                            callbacks=[timer] if timer else [])
+        trainer.fit(self.module, datamodule=self.datamodule)
+
+    def timed_round(self, steps: int) -> None:
+        timer = StepTimes()
+        self.fit(steps + 1, timer)  # the first step of a fit pays the loader's start
+        self.rounds.append(timer.times[1:])
+        self.cpu_rounds.append(timer.cpu_times[1:])
+
+    def count_flops(self) -> None:
+        steps = int(self.cfg.loss.gp_every) if self.loss == "icgan" else 1
+        with FlopCounterMode(display=False) as counter:
+            self.fit(steps)
+        self.flops_per_step = counter.get_total_flops() / steps
+
+    def result(self) -> dict:
+        best = min(statistics.median(r) for r in self.rounds)
+        cpu = min(statistics.median(r) for r in self.cpu_rounds)
+        return {"cpu_s_per_sample": cpu / self.batch,"variant": self.name, "loss": self.loss, "batch_size": self.batch,
+                "precision": str(self.spec.resolved_precision()),
+                "step_s": best, "samples_per_s": self.batch / best,
+                "gflop_per_sample": self.flops_per_step / self.batch / 1e9,
+                "gflop_per_s": self.flops_per_step / best / 1e9,
+                "rounds": [round(statistics.median(r), 4) for r in self.rounds]}
+
+
+def report(results: dict) -> str:
+    lines = [f"# Training step: old vs new ({results['when']})", "",
+             f"Machine: {results['machine']}; torch {results['torch']}, {results['threads']} "
+             f"threads, load {results['load']} at the start. Slim model, 64³, "
+             f"{results['rounds']} interleaved rounds of {results['steps']} steps; a step's time "
+             "is the best round's median (data loading included); CPU ms/sample counts the "
+             "process's CPU seconds, less sensitive to other processes on the cores.", "",
+             "| variant | loss | batch | precision | step s | samples/s | GFLOP/sample | "
+             "GFLOP/s | vs old | CPU ms/sample | vs old (CPU) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    old = {r["loss"]: r for r in results["rows"] if r["variant"].startswith("old")}
+    for r in results["rows"]:
+        lines.append(f"| {r['variant']} | {r['loss']} | {r['batch_size']} | {r['precision']} | "
+                     f"{r['step_s']:.3f} | {r['samples_per_s']:.1f} | "
+                     f"{r['gflop_per_sample']:.2f} | {r['gflop_per_s']:.1f} | "
+                     f"{r['samples_per_s'] / old[r['loss']]['samples_per_s']:.2f}x | "
+                     f"{1e3 * r['cpu_s_per_sample']:.0f} | "
+                     f"{old[r['loss']]['cpu_s_per_sample'] / r['cpu_s_per_sample']:.2f}x |")
+    lines += ["", "Old: " + ", ".join(OLD) + ".", "",
+              f"Whole benchmark: {results['seconds']:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=4, help="timed steps per round")
+    parser.add_argument("--loss", choices=LOSSES, nargs="*", default=list(LOSSES))
+    parser.add_argument("--extra", action="append", default=[], metavar="OVERRIDES",
+                        help="another new-step variant, with these space-separated overrides")
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "bench_train.md")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    load = f"{os.getloadavg()[0]:.1f}"
+    with tempfile.TemporaryDirectory(prefix="bench-train-") as folder:
+        work = Path(folder)
+        data = synthetic_dataset(work, n_train=8 * (args.steps + 1))
+        variants = []
+        for loss in args.loss:
+            variants.append(Variant(f"old {loss}", loss, list(OLD), data, work))
+            variants.append(Variant(f"new {loss}", loss, [], data, work))
+            for extra in args.extra:
+                variants.append(Variant(f"new {loss} {extra}", loss, extra.split(), data, work))
+        for variant in variants:
+            variant.fit(2)  # warm-up: oneDNN primitives, allocator
+            variant.count_flops()
+        for _ in range(args.rounds):
+            for variant in variants:
+                variant.timed_round(args.steps)
+    results = {"machine": hardware.describe_cpu(), "torch": torch.__version__,
+               "threads": torch.get_num_threads(), "load": load, "rounds": args.rounds,
+               "steps": args.steps, "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+               "rows": [v.result() for v in variants],
+               "seconds": time.perf_counter() - started}
+    text = report(results)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except UserError as exc:  # a bad --extra override: one line, not a traceback
+        print(f"bench_train: {one_line(exc)}", file=sys.stderr)
+        sys.exit(2)
