@@ -45,9 +45,11 @@ ROOT = Path(__file__).resolve().parents[1]
 R = 64
 FIELDS = [ConditionField("material", "categorical", categories=("plywood", "aluminium")),
           ConditionField("force_n", unit="N"), ConditionField("load_position_m", unit="m")]
-#: The step as the pipeline ran it at 1a42e77 (before these options existed).
+#: The step as the pipeline ran it at 1a42e77 (before these options existed); the old step
+#: also runs the 64³ level by oneDNN in training (`Generator.subpixel_head` off).
 OLD = ("trainer.precision=32", "trainer.memory_format=contiguous",
-       "trainer.fill_uninitialized_memory=true", "optim.fused=false", "data.in_memory=false")
+       "trainer.fill_uninitialized_memory=true", "optim.fused=false", "data.in_memory=false",
+       "model.critic.input_pool=1")
 LOSSES = ("icgan", "autoencoder")
 
 
@@ -94,7 +96,8 @@ class StepTimes(Callback):
 
 
 class Variant:
-    def __init__(self, name: str, loss: str, overrides: list[str], data: Path, work: Path):
+    def __init__(self, name: str, loss: str, overrides: list[str], data: Path, work: Path,
+                 old: bool = False):
         self.name, self.loss = name, loss
         self.cfg = compose("train", ["+experiment=bridge", f"loss={loss}", f"data.path={data}",
                                      "logger=none", "trainer.max_time=null",
@@ -109,6 +112,8 @@ class Variant:
                             OmegaConf.to_container(cfg.optim, resolve=True),
                             condition_dim=self.datamodule.encoder.dim,
                             trainer_cfg=OmegaConf.to_container(cfg.trainer, resolve=True))
+        if old:
+            self.module.generator.subpixel_head = False
         self.spec = TrainerSpec.from_config(OmegaConf.to_container(cfg.trainer, resolve=True))
         self.batch = int(cfg.data.batch_size)
         self.rounds: list[list[float]] = []
@@ -133,8 +138,16 @@ class Variant:
 
     def count_flops(self) -> None:
         steps = int(self.cfg.loss.gp_every) if self.loss == "icgan" else 1
-        with FlopCounterMode(display=False) as counter:
-            self.fit(steps)
+        # The nominal FLOPs of the network's layers: with oneDNN's kernel at the 64³ level
+        # (the sub-pixel products do the same arithmetic in calls the counter does not see).
+        generator = self.module.generator
+        own = generator.subpixel_head
+        generator.subpixel_head = False
+        try:
+            with FlopCounterMode(display=False) as counter:
+                self.fit(steps)
+        finally:
+            generator.subpixel_head = own
         self.flops_per_step = counter.get_total_flops() / steps
 
     def result(self) -> dict:
@@ -166,7 +179,7 @@ def report(results: dict) -> str:
                      f"{r['samples_per_s'] / old[r['loss']]['samples_per_s']:.2f}x | "
                      f"{1e3 * r['cpu_s_per_sample']:.0f} | "
                      f"{old[r['loss']]['cpu_s_per_sample'] / r['cpu_s_per_sample']:.2f}x |")
-    lines += ["", "Old: " + ", ".join(OLD) + ".", "",
+    lines += ["", "Old: " + ", ".join(OLD) + ", the 64³ level by oneDNN in training.", "",
               f"Whole benchmark: {results['seconds']:.0f} s.", ""]
     return "\n".join(lines)
 
@@ -189,7 +202,7 @@ def main() -> int:
         data = synthetic_dataset(work, n_train=8 * (args.steps + 1))
         variants = []
         for loss in args.loss:
-            variants.append(Variant(f"old {loss}", loss, list(OLD), data, work))
+            variants.append(Variant(f"old {loss}", loss, list(OLD), data, work, old=True))
             variants.append(Variant(f"new {loss}", loss, [], data, work))
             for extra in args.extra:
                 variants.append(Variant(f"new {loss} {extra}", loss, extra.split(), data, work))

@@ -124,7 +124,7 @@ def critic_spec(**fields):
     from defonet.models.critic import CriticSpec
 
     base = dict(resolution=16, in_channels=2, channels=(4, 8), condition_dim=0,
-                condition_layer=1, negative_slope=0.2)
+                condition_layer=1, negative_slope=0.2, input_pool=1)
     return CriticSpec(**{**base, **fields})
 
 
@@ -135,7 +135,8 @@ def tiny_model_cfg(resolution: int = 16, channels=(4, 8), tsdf_head: bool = True
     generator = {k: v for k, v in vars(spec).items() if k not in ("resolution", "condition_dim")}
     return {"name": name, "resolution": resolution,
             "generator": {**generator, "channels": list(channels)},
-            "critic": {"channels": [4, 8], "condition_layer": 1, "negative_slope": 0.2}}
+            "critic": {"channels": [4, 8], "condition_layer": 1, "negative_slope": 0.2,
+                       "input_pool": 1}}
 
 
 def untrained_checkpoint(path: Path, dataset, seed: int = 0) -> Path:

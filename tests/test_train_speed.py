@@ -104,3 +104,59 @@ def test_a_step_is_bit_identical_when_repeated():
     again, again_weights = _one_step("icgan", NEW_TRAINER, {"fused": True})
     assert first == again
     assert all(torch.equal(first_weights[k], again_weights[k]) for k in first_weights)
+
+
+def test_the_products_head_trains_the_same_generator_as_onednns_transposed_convolution():
+    from tests.factories import generator_spec
+
+    from defonet.models.generator import Generator
+
+    torch.manual_seed(0)
+    spec = generator_spec(condition_dim=CONDITION_DIM, decoder_condition=True,
+                          decoder_coordinates=True)
+    products, onednn = Generator(spec), Generator(spec)
+    onednn.load_state_dict(products.state_dict())
+    onednn.subpixel_head = False
+    batch = _batch()
+    x = batch["input"].unsqueeze(1).contiguous(memory_format=torch.channels_last_3d)
+    for network in (products, onednn):
+        out = network(x, batch["condition"])
+        (out["logits"].square().mean() + out["tsdf"].abs().mean()).backward()
+    for (name, a), b in zip(products.named_parameters(), onednn.parameters(), strict=True):
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-7, msg=name)
+
+
+def test_a_critic_on_the_pooled_grid_scores_and_penalises_like_one_on_the_pooled_input():
+    """input_pool=2 is the same critic applied to the 2³-averaged pair: a finite score per
+    sample, and a gradient penalty whose gradient reaches every voxel of the full grid."""
+    import torch.nn.functional as F
+    from tests.factories import critic_spec
+
+    from defonet.errors import ConfigError
+    from defonet.models.critic import Critic
+    from defonet.models.losses import gradient_penalty
+
+    torch.manual_seed(0)
+    pooled = Critic(critic_spec(resolution=16, in_channels=2, condition_dim=CONDITION_DIM,
+                                input_pool=2))
+    plain = Critic(critic_spec(resolution=8, in_channels=2, condition_dim=CONDITION_DIM))
+    plain.load_state_dict(pooled.state_dict())
+    pair, c = torch.rand(2, 2, 16, 16, 16), torch.rand(2, CONDITION_DIM)
+    scores = pooled(pair, c)
+    assert scores.shape == (2,) and torch.isfinite(scores).all()
+    torch.testing.assert_close(scores, plain(F.avg_pool3d(pair, 2), c))
+    fake = torch.rand_like(pair)
+    gp, norm = gradient_penalty(lambda output: pooled(output, c), pair, fake, 10.0)
+    gp.backward()
+    assert torch.isfinite(gp) and gp > 0 and norm > 0
+    # the penalty trains the weights (biases do not change the input gradient)
+    weights = [conv.weight for conv in pooled.convs] + [pooled.score.weight]
+    assert all(w.grad is not None and torch.isfinite(w.grad).all() and w.grad.abs().sum() > 0
+               for w in weights)
+    mixed = pair.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(pooled(mixed, c).sum(), mixed)
+    # each voxel of a 2³ block gets an eighth of the pooled voxel's gradient
+    blocks = grad.view(2, 2, 8, 2, 8, 2, 8, 2)
+    torch.testing.assert_close(blocks, blocks[:, :, :, :1, :, :1, :, :1].expand_as(blocks))
+    with pytest.raises(ConfigError, match="input_pool"):
+        critic_spec(resolution=16, input_pool=3)

@@ -24,3 +24,6 @@ critic:
   # 0 = with the input, k = after the k-th conv; the paper's choice is the second layer (1).
   condition_layer: 1
   negative_slope: 0.2
+  # Average-pool the (input, output) pair by this factor before scoring: 2 = a 32³ critic,
+  # 1/8 of its FLOPs (benchmarks/bench_train.py); 1 = the full 64³ grid, the paper's.
+  input_pool: 1

@@ -17,3 +17,4 @@ critic:
   channels: [64, 128, 256, 512]
   condition_layer: 1
   negative_slope: 0.2
+  input_pool: 1

@@ -9,3 +9,8 @@ defaults:
 name: slim
 generator:
   channels: [8, 16, 32, 64]
+critic:
+  # The critic scores the pair average-pooled to 32³: the IcGAN step's critic passes and its
+  # gradient penalty then cost ~1/8 of the FLOPs (IcGAN step 1.4x faster on a Zen 4 core,
+  # benchmarks/bench_train.py). input_pool: 1 = the full 64³ grid, as compact and paper.
+  input_pool: 2

@@ -6,7 +6,10 @@ max_epochs: 30
 # Optional wall-clock cap, e.g. "00:00:05:00" (a capped run is no longer bit-reproducible).
 max_time: null
 deterministic: true
-precision: 32
+# auto: bf16 autocast (fp32 master weights) on a CPU with native bf16 (AMX or AVX512-BF16),
+# where it measured faster (benchmarks/bench_train.py); 32 elsewhere (emulated bf16 is ~20x
+# slower) and on GPUs. 32 or bf16-mixed force one.
+precision: auto
 threads: null
 # The convolutions' input layout: channels_last_3d (oneDNN's blocked kernels, no reorder per
 # call; benchmarks/bench_train.py) or contiguous. The weights keep their layout either way.

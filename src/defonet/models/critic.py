@@ -38,15 +38,24 @@ class CriticSpec:
     condition_dim: int
     condition_layer: int
     negative_slope: float
+    #: the (input, output) pair is average-pooled by this factor before the first conv (1 =
+    #: the full grid, the paper's); 2 scores a 32³ pair at ~1/8 of the critic's FLOPs
+    input_pool: int
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
         n = len(self.channels)
         if not self.channels or min(self.channels) < 1:
             raise ConfigError(f"model.critic.channels must be positive integers, got {list(self.channels)}")
-        if self.resolution % (2**n) or self.resolution // (2**n) < 1:
+        if isinstance(self.input_pool, bool) or not isinstance(self.input_pool, int) \
+                or self.input_pool < 1 or self.resolution % self.input_pool:
+            raise ConfigError(f"model.critic.input_pool={self.input_pool!r} must be a whole "
+                              f"number >= 1 that divides the resolution {self.resolution}")
+        scored = self.scored_resolution
+        if scored % (2**n) or scored // (2**n) < 1:
             raise ConfigError(
-                f"model.critic has {n} stride-2 layers; resolution {self.resolution} must be "
+                f"model.critic has {n} stride-2 layers; the scored resolution {scored} "
+                f"(resolution {self.resolution} / input_pool {self.input_pool}) must be "
                 f"divisible by 2**{n}"
             )
         if not 0 <= self.condition_layer <= n:
@@ -54,6 +63,11 @@ class CriticSpec:
                 f"model.critic.condition_layer={self.condition_layer} does not exist: the critic "
                 f"has layers 0..{n} (0 = with the input, {n} = after the last conv)"
             )
+
+    @property
+    def scored_resolution(self) -> int:
+        """The grid side the convolutions see, after the input pooling."""
+        return self.resolution // self.input_pool
 
     @classmethod
     def from_config(cls, model_cfg: Mapping, condition_dim: int, in_channels: int) -> CriticSpec:
@@ -117,7 +131,7 @@ class Critic(nn.Module):
             convs.append(nn.Conv3d(c_in, c_out, 4, stride=2, padding=1))
         self.convs = nn.ModuleList(convs)
         self.act = nn.LeakyReLU(spec.negative_slope)
-        bottom = spec.resolution // (2 ** len(ch))
+        bottom = spec.scored_resolution // (2 ** len(ch))
         tail_ch = ch[-1] + (spec.condition_dim if spec.condition_layer == len(ch) else 0)
         self.score = nn.Linear(tail_ch * bottom**3, 1)
 
@@ -129,7 +143,8 @@ class Critic(nn.Module):
 
     def forward(self, pair: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         """`pair` (B, in_channels, R, R, R), `condition` (B, D) → scores (B,)."""
-        h = pair
+        pool = self.spec.input_pool
+        h = F.avg_pool3d(pair, pool) if pool > 1 else pair
         for i, conv in enumerate(self.convs):
             if i == self.spec.condition_layer and self.spec.condition_dim:
                 h = self.act(conv_with_constant_channels(conv, h, condition))

@@ -31,7 +31,11 @@ from torch import nn
 
 from defonet.config import spec_from_mapping
 from defonet.errors import ConfigError
-from defonet.models.subpixel import conv_transpose3d_by_phases, tap_matrices
+from defonet.models.subpixel import (
+    conv_transpose3d_by_phases,
+    conv_transpose3d_trainable,
+    tap_matrices,
+)
 
 DOWNSAMPLING = ("maxpool", "strided")
 #: The last decoder level's transposed-conv kernel: 4 (padding 1, the paper's, overlapping) or 2
@@ -215,7 +219,15 @@ class Generator(nn.Module):
                 parts = [h, skip]
                 if self.spec.decoder_coordinates:
                     parts.append(coordinate_channels(h))
-                h = layer(torch.cat(parts, dim=1))
+                joined = torch.cat(parts, dim=1)
+                if (i == last and self.subpixel_head and layer.kernel_size == (4, 4, 4)
+                        and joined.device.type == "cpu" and joined.dtype == torch.float32
+                        and not torch.is_autocast_enabled("cpu")):
+                    # the full-resolution level as products in fp32 training too
+                    # (models.subpixel; fwd + bwd of the slim generator -17 % on one Zen 4 core)
+                    h = conv_transpose3d_trainable(joined, layer.weight, layer.bias)
+                else:
+                    h = layer(joined)
                 if i == last and head_channels is not None:
                     h = h[:, list(head_channels)]
             if i < last:  # in place at inference: the level's output is a fresh tensor

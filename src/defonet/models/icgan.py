@@ -125,7 +125,8 @@ class IcGAN(L.LightningModule):
         return float(fake[0].numel()) ** -0.5
 
     def _ae_terms(self, out, batch) -> dict[str, torch.Tensor]:
-        bce = weighted_bce(out["logits"], batch["target_fraction"], self.loss.alpha)
+        # fp32 under bf16 autocast too: a mean over 262,144 voxels of log-probabilities
+        bce = weighted_bce(out["logits"].float(), batch["target_fraction"], self.loss.alpha)
         terms = {"bce": bce, "loss_ae": bce}
         if self.tsdf_head:
             l1 = tsdf_l1(out["tsdf"], batch["target_tsdf"],

@@ -11,7 +11,8 @@ need no im2col copy, and the phases are interleaved into the output once at the 
 Why: the generator's full-resolution level (16 → 2 channels, 32³ → 64³) is a third of its
 FLOPs but, in oneDNN on an AVX2 CPU, two thirds of its time (a 2-channel output blocks
 poorly; reports/benchmark.md). As matrix products it runs at BLAS speed. The result is the
-same linear map, equal to float rounding (tests/test_subpixel.py); inference only.
+same linear map, equal to float rounding (tests/test_subpixel.py). Training uses the products
+for the forward and oneDNN's gradients for the backward (`conv_transpose3d_trainable`).
 """
 
 from __future__ import annotations
@@ -97,3 +98,42 @@ def conv_transpose3d_by_phases(parts: Sequence[torch.Tensor], taps: torch.Tensor
     else:
         torch.add(source, offset, out=interleaved)
     return out
+
+
+class _PhasesForward(torch.autograd.Function):
+    """The 4³ stride-2 transposed convolution for training: forward as the phase matrix
+    products above, backward by oneDNN's own transposed-convolution gradients. Its forward is
+    the slow half of oneDNN's kernel at a 2-channel output (measured on one Zen 4 core, batch
+    2, 19 → 2 channels, 32³ → 64³: 39 ms forward by oneDNN, 16 ms as products; the backward,
+    20 ms, is oneDNN's either way)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
+        ctx.save_for_backward(x, weight)
+        ctx.has_bias = bias is not None
+        offset = None if bias is None else bias
+        return conv_transpose3d_by_phases([x], tap_matrices(weight), offset=offset)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, weight = ctx.saved_tensors
+        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1],
+                ctx.has_bias and ctx.needs_input_grad[2]]
+        grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
+            grad.contiguous(memory_format=_layout_of(x)), x, weight,
+            [weight.shape[1]] if ctx.has_bias else None, [2, 2, 2], [1, 1, 1], [1, 1, 1], True,
+            [0, 0, 0], 1, mask)
+        return grad_x, grad_w, grad_b if ctx.has_bias else None
+
+
+def _layout_of(x: torch.Tensor) -> torch.memory_format:
+    return (torch.channels_last_3d if x.is_contiguous(memory_format=torch.channels_last_3d)
+            and not x.is_contiguous() else torch.contiguous_format)
+
+
+def conv_transpose3d_trainable(x: torch.Tensor, weight: torch.Tensor,
+                               bias: torch.Tensor | None) -> torch.Tensor:
+    """`conv_transpose3d(x, weight, bias, stride=2, padding=1)` for a 4³ kernel, differentiable
+    (see `_PhasesForward`). For fp32: under bf16 autocast oneDNN's bf16 kernel was as fast
+    (one Zen 4 core, slim generator forward + backward, batch 2: 95 against 99 ms)."""
+    return _PhasesForward.apply(x, weight, bias)
