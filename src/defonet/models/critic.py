@@ -135,6 +135,12 @@ class Critic(nn.Module):
         tail_ch = ch[-1] + (spec.condition_dim if spec.condition_layer == len(ch) else 0)
         self.score = nn.Linear(tail_ch * bottom**3, 1)
 
+    def pool(self, pair: torch.Tensor) -> torch.Tensor:
+        """The pair as the convolutions see it: averaged over `input_pool`³ blocks."""
+        if self.spec.input_pool == 1 or pair.shape[-1] == self.spec.scored_resolution:
+            return pair
+        return F.avg_pool3d(pair, self.spec.input_pool)
+
     def _with_condition(self, h: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         if not self.spec.condition_dim:
             return h
@@ -142,9 +148,9 @@ class Critic(nn.Module):
         return torch.cat([h, masks], dim=1)
 
     def forward(self, pair: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
-        """`pair` (B, in_channels, R, R, R), `condition` (B, D) → scores (B,)."""
-        pool = self.spec.input_pool
-        h = F.avg_pool3d(pair, pool) if pool > 1 else pair
+        """`pair` (B, in_channels, R, R, R), `condition` (B, D) → scores (B,). A pair at the
+        scored resolution (already pooled by `pool`) is taken as it is."""
+        h = self.pool(pair)
         for i, conv in enumerate(self.convs):
             if i == self.spec.condition_layer and self.spec.condition_dim:
                 h = self.act(conv_with_constant_channels(conv, h, condition))

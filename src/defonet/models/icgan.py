@@ -113,7 +113,10 @@ class IcGAN(L.LightningModule):
         return torch.stack(channels, dim=1)
 
     def _score(self, x: torch.Tensor, output: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        return self.critic(self._laid_out(torch.cat([x.unsqueeze(1), output], dim=1)), c)
+        # Pooled (model.critic.input_pool) before the layout change: 8x less to convert, and
+        # avg_pool3d runs ~1.6x faster on the contiguous grid.
+        pair = self.critic.pool(torch.cat([x.unsqueeze(1), output], dim=1))
+        return self.critic(self._laid_out(pair), c)
 
     def _gan_scale(self, fake: torch.Tensor) -> float:
         """Keep β meaning the same at every resolution: L_AE is a *mean* over N output values
