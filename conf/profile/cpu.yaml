@@ -10,6 +10,10 @@ defaults:
 
 # Small batches: a 5-minute CPU training is short of optimiser steps, not of samples per step
 # (bridge, 6 min: batch 2 reached val error 0.30 voxel where batch 8 stopped at 0.43).
+# Throughput per batch size (benchmarks/bench_train.py, one Zen 4 core, bf16, 2026-12-21):
+# batch 8 trains 1.2x the samples/s of batch 2 for the IcGAN and 1.03-1.1x for the autoencoder,
+# a quarter of the optimiser steps: not worth it here. A batch-8 trial would pair with ~2x the
+# rates (optim.lr_initial=4e-3 optim.lr=2e-3, the square-root rule for Adam).
 data:
   batch_size: 2
 
