@@ -51,7 +51,9 @@ class IcGAN(L.LightningModule):
     def __init__(self, model_cfg: Mapping, loss_cfg: Mapping, optim_cfg: Mapping,
                  condition_dim: int, pitch_m: float = 1.0, trainer_cfg: Mapping | None = None):
         super().__init__()
-        self.save_hyperparameters()
+        # not trainer_cfg: how a step runs is no hyperparameter, and a resume may change it
+        # (max_epochs), which MLflow refuses for a logged param
+        self.save_hyperparameters(ignore=["trainer_cfg"])
         self.automatic_optimization = False
         self.model_cfg = dict(model_cfg)
         self.loss_cfg = dict(loss_cfg)
