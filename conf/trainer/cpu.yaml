@@ -6,8 +6,18 @@ max_epochs: 30
 # Optional wall-clock cap, e.g. "00:00:05:00" (a capped run is no longer bit-reproducible).
 max_time: null
 deterministic: true
-precision: 32
+# auto: bf16 autocast (fp32 master weights) on a CPU with native bf16 (AMX or AVX512-BF16),
+# where it measured faster (benchmarks/bench_train.py); 32 elsewhere (emulated bf16 is ~20x
+# slower) and on GPUs. 32 or bf16-mixed force one.
+precision: auto
 threads: null
+# The convolutions' input layout: channels_last_3d (oneDNN's blocked kernels, no reorder per
+# call; benchmarks/bench_train.py) or contiguous. The weights keep their layout either way.
+memory_format: channels_last_3d
+# `deterministic` makes torch fill every new tensor with NaN (a guard against reading
+# uninitialised memory); no kernel here reads it, and the fill cost ~17 % of a CPU autoencoder
+# step (benchmarks/bench_train.py). Weights stay bit-identical run to run without it.
+fill_uninitialized_memory: false
 log_every_n_steps: 10
 check_val_every_n_epoch: 1
 limit_train_batches: null
