@@ -6,10 +6,13 @@ max_epochs: 30
 # Optional wall-clock cap, e.g. "00:00:05:00" (a capped run is no longer bit-reproducible).
 max_time: null
 deterministic: true
-# auto: bf16 autocast (fp32 master weights) on a CPU with native bf16 (AMX or AVX512-BF16),
-# where it measured faster (benchmarks/bench_train.py); 32 elsewhere (emulated bf16 is ~20x
-# slower) and on GPUs. 32 or bf16-mixed force one.
-precision: auto
+# 32 (the default), bf16-mixed, or auto: bf16 autocast (fp32 master weights) on a CPU with
+# native bf16 (AMX or AVX512-BF16), 32 elsewhere (emulated bf16 is ~20x slower) and on GPUs.
+# fp32 by measurement: on a Zen 4 (AVX512-BF16) bf16 made the step 1.26x (autoencoder) and
+# 1.82x (IcGAN) faster, but a 20-epoch bridge autoencoder ended at 0.14 voxel of validation
+# error in bf16 against 0.07-0.09 in fp32, the same seed and data: the sub-voxel readout needs
+# fp32 outputs.
+precision: 32
 threads: null
 # The convolutions' input layout: channels_last_3d (oneDNN's blocked kernels, no reorder per
 # call; benchmarks/bench_train.py) or contiguous. The weights keep their layout either way.
