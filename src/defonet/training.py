@@ -496,10 +496,15 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     run_id = ""
     if logger is not None and trainer.is_global_zero:
         from defonet.tracking import log_dataset_input, loggable_params
+        from defonet.tracking.views import NOTE_TAG, run_note, write_monitored_view
 
         run_id = logger.run_id
         _log_params(logger, loggable_params(flatten(cfg)))
-        log_dataset_input(logger.experiment, run_id, datamodule.dataset)
+        dvc_version = log_dataset_input(logger.experiment, run_id, datamodule.dataset)
+        # The description names the data by the DVC version the Dataset column shows.
+        logger.experiment.set_tag(run_id, NOTE_TAG, run_note(
+            str(cfg.experiment_name), str(cfg.model.name), dvc_version, monitor, mode))
+        write_monitored_view(logger.experiment, logger.experiment_id, monitor)
         _atomic_write_text(model_dir / RUN_ID_FILE, run_id + "\n")
     if trainer.is_global_zero:
         from defonet.tracking import redact_credentials

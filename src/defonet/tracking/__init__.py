@@ -110,10 +110,10 @@ def dvc_hash(folder: str | Path) -> str:
     return str(tree.hash_info.value)
 
 
-def log_dataset_input(client, run_id: str, dataset, context: str = "training") -> None:
+def log_dataset_input(client, run_id: str, dataset, context: str = "training") -> str:
     """Log `dataset` (a `defonet.data.dataset.Dataset`) as the run's MLflow dataset input: its
     folder name, its DVC hash as the digest (the UI's Dataset column shows both), its path as
-    the source and the sample count of each split as the profile."""
+    the source and the sample count of each split as the profile. Returns the DVC hash."""
     import json
 
     from mlflow.entities import Dataset, DatasetInput, InputTag
@@ -122,12 +122,14 @@ def log_dataset_input(client, run_id: str, dataset, context: str = "training") -
     for sample in dataset.samples_meta:
         splits[sample["split"]] = splits.get(sample["split"], 0) + 1
     root = Path(dataset.root).resolve()
-    entity = Dataset(name=root.name, digest=dvc_hash(root), source_type="local",
+    digest = dvc_hash(root)
+    entity = Dataset(name=root.name, digest=digest, source_type="local",
                      source=json.dumps({"uri": root.as_uri()}),
                      profile=json.dumps({"num_rows": len(dataset.samples_meta),
                                          "splits": splits}))
     client.log_inputs(run_id, datasets=[DatasetInput(entity, [InputTag(DATASET_CONTEXT_TAG,
                                                                        context)])])
+    return digest
 
 
 def close_dead_runs(tracking_uri: str, experiment_name: str, keep: str | None = None) -> list[str]:

@@ -1,7 +1,9 @@
 """`make ui`: print the URL of each experiment's training-runs view, then serve MLflow's UI.
 
 MLflow 3's UI opens an experiment on its GenAI pages unless the URL asks for the training
-workflow (`workflowType=machine_learning`) and the runs tab; these URLs do both.
+workflow (`workflowType=machine_learning`) and the runs tab; these URLs do both, and open the
+view a training saved for its experiment (`viewStateShareKey`, defonet.tracking.views): the
+monitored metric and the model as columns.
 
     python -m defonet.tracking.ui --backend-store-uri sqlite:///mlflow.db --port 5000
 """
@@ -17,8 +19,11 @@ HOST = "127.0.0.1"
 RUNS_VIEW = "#/experiments/{id}/runs?workflowType=machine_learning"
 
 
-def runs_view_url(base: str, experiment_id: str) -> str:
-    return f"{base}/{RUNS_VIEW.format(id=experiment_id)}"
+def runs_view_url(base: str, experiment_id: str, shared_view: bool = False) -> str:
+    from defonet.tracking.views import VIEW_KEY
+
+    view = f"&viewStateShareKey={VIEW_KEY}" if shared_view else ""
+    return f"{base}/{RUNS_VIEW.format(id=experiment_id)}{view}"
 
 
 def experiment_urls(tracking_uri: str, base: str) -> list[tuple[str, str]]:
@@ -28,8 +33,10 @@ def experiment_urls(tracking_uri: str, base: str) -> list[tuple[str, str]]:
     database = sqlite_file(tracking_uri)
     if database is not None and not database.is_file():
         return []
+    from defonet.tracking.views import has_monitored_view
+
     client = mlflow_client(tracking_uri)
-    return [(e.name, runs_view_url(base, e.experiment_id))
+    return [(e.name, runs_view_url(base, e.experiment_id, has_monitored_view(e)))
             for e in client.search_experiments()
             if client.search_runs([e.experiment_id], max_results=1)]
 
