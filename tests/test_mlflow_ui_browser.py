@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -150,18 +149,22 @@ def test_the_runs_view_shows_runs_metric_dataset_compare_and_sweep_children(tmp_
                     assert page.locator(f"a[href$='/runs/{trial.info.run_id}']").count() == 1
 
                 # The two trials compared (the runs table's Compare button opens this route):
-                # both runs, and the monitored metric's row holding each one's value.
+                # both runs by id, and in its metrics table the trials' objective, which is the
+                # monitored metric, with each one's value (the page shows 4 significant digits).
                 page.goto(_compare_url(base, experiment.experiment_id,
                                        [r.info.run_id for r in trials]))
                 page.get_by_text("Comparing 2 Runs").wait_for(timeout=60_000)
                 for trial in trials:
                     page.get_by_text(trial.info.run_id).first.wait_for(timeout=30_000)
-                metric_row = page.locator("tr", has_text=MONITOR).last
-                metric_row.wait_for(timeout=30_000)
+                page.get_by_text("optuna/objective").first.wait_for(timeout=30_000)
+                compare_text = page.inner_text("body")
                 page.screenshot(path=str(tmp_path / "compare.png"), full_page=True)
-                shown = [float(v) for v in re.findall(r"\d+\.\d+", metric_row.inner_text())]
-                assert shown == pytest.approx([t.data.metrics[MONITOR] for t in trials],
-                                              rel=1e-3)
+                metrics_table = compare_text[compare_text.index("\nMetrics\n"):
+                                             compare_text.index("\nArtifacts\n")]
+                for trial in trials:
+                    value = trial.data.metrics[MONITOR]
+                    assert trial.data.metrics["optuna/objective"] == pytest.approx(value)
+                    assert f"\n{value:.4g}\n" in metrics_table
             finally:
                 context.close()
     finally:
