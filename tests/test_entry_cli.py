@@ -184,3 +184,21 @@ def test_a_multirun_into_one_named_folder_is_refused_before_any_job(tmp_path, mo
     with pytest.raises(ConfigError, match=r"paths.model_dir=.*jobs 1 and 2 .*both write"):
         script_main("train")(["-m", *overrides, "seed=0,1"])
     assert not (tmp_path / "model").exists() and not (tmp_path / "multirun").exists()
+
+
+def test_third_party_tips_are_dropped_by_their_text_and_other_lines_still_show(caplog):
+    import logging
+
+    from defonet.entry import silence_third_party_tips
+
+    silence_third_party_tips()
+    silence_third_party_tips()  # twice, as a sweep's trials would: one filter per logger
+    pyfunc = logging.getLogger("mlflow.pyfunc")
+    assert len(pyfunc.filters) == 1
+    with caplog.at_level(logging.INFO):
+        pyfunc.info("Validating input example against model signature")
+        pyfunc.info("model logged")
+        logging.getLogger("lightning.pytorch.utilities.rank_zero").info(
+            "💡 Tip: For seamless cloud logging, try installing [litlogger](https://x)")
+        logging.getLogger("lightning.pytorch.utilities.rank_zero").info("GPU available: False")
+    assert [r.getMessage() for r in caplog.records] == ["model logged", "GPU available: False"]

@@ -101,19 +101,26 @@ class _DropLitloggerTip(logging.Filter):
         return "try installing [litlogger]" not in record.getMessage()
 
 
+class _DropInputExampleCheck(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Validating input example against model signature" not in record.getMessage()
+
+
 def silence_third_party_tips() -> None:
-    """Two lines third-party code prints on every training, neither about this project nor
-    actionable here: Lightning's advert for its cloud logger (we log to MLflow), and torch's
-    deprecation of `LeafSpec`, which Lightning's own `_pytree` still uses. Matched by their text,
-    so every other warning, ours and theirs, still shows."""
+    """Three lines third-party code prints on every training, none about this project nor
+    actionable here: Lightning's advert for its cloud logger (we log to MLflow), torch's
+    deprecation of `LeafSpec`, which Lightning's own `_pytree` still uses, and MLflow's note
+    that it checks the logged model's input example (a failed check still raises). Matched by
+    their text, so every other warning, ours and theirs, still shows."""
     import warnings
 
     warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
                             category=FutureWarning)
-    for name in _LIGHTNING_INFO_LOGGERS:
+    for name, drop in [*((n, _DropLitloggerTip) for n in _LIGHTNING_INFO_LOGGERS),
+                       ("mlflow.pyfunc", _DropInputExampleCheck)]:
         logger = logging.getLogger(name)
-        if not any(isinstance(f, _DropLitloggerTip) for f in logger.filters):
-            logger.addFilter(_DropLitloggerTip())
+        if not any(isinstance(f, drop) for f in logger.filters):
+            logger.addFilter(drop())
 
 
 @dataclass(frozen=True)
