@@ -118,8 +118,11 @@ def test_predict_cli_takes_a_model_uri_like_a_file(tmp_path, store, capsys):
         code, _, err = predict(checkpoint, tmp_path / "file.json")
         by_uri = json.loads((tmp_path / "uri.json").read_text())
         by_file = json.loads((tmp_path / "file.json").read_text())
-        assert {k: v for k, v in by_uri.items() if k not in ("checkpoint", "timings_ms")} == {
-            k: v for k, v in by_file.items() if k not in ("checkpoint", "timings_ms")}
+        # The same prediction; only where the file came from, the timings and whether the
+        # precision was measured or read from the cache (the first call measures) may differ.
+        varying = ("checkpoint", "timings_ms", "precision_source")
+        assert {k: v for k, v in by_uri.items() if k not in varying} == {
+            k: v for k, v in by_file.items() if k not in varying}
 
 
 def test_a_version_not_allowed_to_move_best_leaves_it_even_when_better(tmp_path, store):
