@@ -353,9 +353,14 @@ def test_a_fine_tune_from_the_autoencoder_starts_at_its_validation_and_cannot_en
     # Epoch 0 (before any step) scores the autoencoder's exported weights as they are.
     monitor = "val/deflection_error_vox"
     assert initial[monitor] == pytest.approx(recorded["best_value"], rel=1e-6)
-    # The export is the best of the initialisation and the fine-tuned epochs.
+    # The export is the best of the initialisation and the fine-tuned epochs, the initial
+    # weights kept unless an epoch beats them by monitor.initial_margin (5 %).
     assert report["best_value"] <= initial[monitor]
-    assert report["best_value"] == min(h[monitor] for h in report["history"])
+    best_trained = min(h[monitor] for h in epochs)
+    if best_trained < 0.95 * initial[monitor]:
+        assert report["best_value"] == best_trained
+    else:
+        assert report["best_epoch"] == -1 and report["best_value"] == initial[monitor]
     if report["best_epoch"] == -1:
         assert generator_weights_sha256(tmp_path / "model" / "generator.pt") == \
             generator_weights_sha256(autoencoder)
@@ -392,3 +397,20 @@ def test_init_from_a_missing_file_is_refused(dataset, tmp_path):
     cfg = tiny_cfg(dataset, tmp_path, f"init_from={tmp_path / 'nothing.pt'}", "logger=none")
     with pytest.raises(UserError, match="init_from=.*no generator.pt"):
         train(cfg)
+
+
+def test_the_initial_weights_are_replaced_only_by_a_gain_beyond_the_margin():
+    from types import SimpleNamespace
+
+    from defonet.training import INITIAL_EPOCH, GeneratorExport
+
+    export = GeneratorExport(".", {}, SimpleNamespace(), "h", "val/x", "min", initial_margin=0.05)
+    assert export._improves(1.0, initial=True)  # nothing yet: the initial weights are the best
+    export.best, export.best_epoch = 1.0, INITIAL_EPOCH
+    assert not export._improves(0.97, initial=False)  # 3 %: within validation noise
+    assert export._improves(0.94, initial=False)
+    export.best, export.best_epoch = 0.94, 2  # once a trained epoch leads, any gain counts
+    assert export._improves(0.939, initial=False)
+    highest = GeneratorExport(".", {}, SimpleNamespace(), "h", "val/iou", "max", 0.05)
+    highest.best, highest.best_epoch = 0.80, INITIAL_EPOCH
+    assert not highest._improves(0.83, initial=False) and highest._improves(0.85, initial=False)

@@ -132,6 +132,9 @@ def validate_config(cfg: DictConfig) -> None:
     metric, mode = monitor_of(cfg)
     require(metric.startswith("val/"), f"monitor.metric={metric!r} must be a val/ metric")
     require(mode in MONITOR_MODES, f"monitor.mode={mode!r} is not one of {list(MONITOR_MODES)}")
+    margin = cfg.monitor.initial_margin
+    require(not isinstance(margin, bool) and isinstance(margin, (int, float))
+            and 0 <= margin < 1, f"monitor.initial_margin={margin!r} must be a number in [0, 1)")
 
 
 def _distill_spec(cfg: DictConfig) -> DistillSpec:
@@ -243,9 +246,10 @@ class GeneratorExport(Callback):
     beats the earlier best, and keeps the history of the epochs before the interruption."""
 
     def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
-                 dataset_hash: str, monitor: str, mode: str):
+                 dataset_hash: str, monitor: str, mode: str, initial_margin: float = 0.0):
         self.model_dir = Path(model_dir)
         self.monitor = monitor
+        self.initial_margin = float(initial_margin)
         self.sign = 1.0 if mode == "min" else -1.0  # compare sign * value: lower is better
         self.model_cfg = model_cfg
         self.datamodule = datamodule
@@ -300,11 +304,20 @@ class GeneratorExport(Callback):
             self.history = [h for h in self.history if h["epoch"] != epoch]
             self.history.insert(0, {"epoch": epoch, **val_only})
         value = metrics[self.monitor]
-        if value is not None and math.isfinite(value) and (not math.isfinite(self.best)
-                                  or self.sign * value < self.sign * self.best):
+        if value is not None and math.isfinite(value) and self._improves(value, initial):
             self.best, self.best_epoch, self.best_metrics = value, epoch, val_only
             if trainer.is_global_zero:
                 self._save_generator(pl_module)
+
+    def _improves(self, value: float, initial: bool) -> bool:
+        """Better than the best so far; over the initial weights (a trained model) only by
+        more than `initial_margin` of their value."""
+        if not math.isfinite(self.best):
+            return True
+        gain = self.sign * (self.best - value)
+        if self.best_epoch == INITIAL_EPOCH and not initial:
+            return gain > self.initial_margin * abs(self.best)
+        return gain > 0
 
     def _save_generator(self, pl_module: IcGAN) -> None:
         dm = self.datamodule
@@ -477,7 +490,8 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
 
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)
-    export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode)
+    export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode,
+                             float(cfg.monitor.initial_margin))
     best = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename=BEST_CKPT_NAME,
                            monitor=monitor, mode=mode, auto_insert_metric_name=False,
                            enable_version_counter=False)
