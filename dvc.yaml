@@ -52,8 +52,8 @@ stages:
       cmd: >-
         python src/train.py +experiment=${item.experiment} profile=${profile}
         experiment_name=${key} loss=autoencoder seed=${seed}
-        trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
-        paths.model_dir=models/${key} logger.move_best_alias=true
+        trainer.max_epochs=${item.max_epochs} trainer.max_time=null
+        paths.model_dir=models/${key} logger.move_best_alias=true ${item.overrides}
       deps:
         - src/train.py
         - src/defonet/data
@@ -86,8 +86,8 @@ stages:
         python src/train.py +experiment=${item.experiment} profile=${profile}
         experiment_name=${key} loss=${item.loss} seed=${seed}
         init_from=models/${item.init_from}/generator.pt
-        trainer.max_epochs=${item.max_epochs} trainer.max_time=null ${item.overrides}
-        paths.model_dir=models/${key} logger.move_best_alias=true
+        trainer.max_epochs=${item.max_epochs} trainer.max_time=null
+        paths.model_dir=models/${key} logger.move_best_alias=true ${item.overrides}
       deps:
         - src/train.py
         - src/defonet/data
@@ -118,8 +118,8 @@ stages:
     do:
       cmd: >-
         python src/evaluate.py +experiment=${key} profile=${profile}
-        evaluate.training_report_dir=reports/training ${item.overrides}
-        paths.model_dir=models/${key} evaluate.out_dir=reports/eval/${key}
+        evaluate.training_report_dir=reports/training
+        paths.model_dir=models/${key} evaluate.out_dir=reports/eval/${key} ${item.overrides}
       deps:
         - src/evaluate.py
         - src/defonet/evaluation

@@ -96,3 +96,12 @@ def test_every_icgan_is_fine_tuned_from_its_scenarios_autoencoder():
         assert cfg.init_from == f"models/{start}/generator.pt"
         assert PARAMS["autoencoders"][start]["experiment"] == PARAMS["experiments"][key][
             "experiment"]
+
+
+@pytest.mark.parametrize("dvc_file", ["dvc.yaml", "sweeps/dvc.yaml"])
+def test_no_stage_command_holds_a_double_space(dvc_file):
+    # dvc.lock wraps long commands at spaces, and a wrap at a double space reads back as one:
+    # the stage then shows "changed command" forever. An empty `${item.overrides}` belongs at
+    # the end of a command, never between two words.
+    for name, command in _stage_commands(REPO / dvc_file):
+        assert "  " not in command.strip(), f"{name}: {command!r}"
