@@ -117,12 +117,25 @@ def bench_torch(name: str, module, batch1, batch16, reps: int, reference=None,
 
 def onnx_bytes(module, batch1) -> tuple[bytes, float]:
     """The module exported to ONNX (opset 17, batch axis dynamic) and the export's seconds."""
+    from defonet.models.generator import Generator
+
     buffer = io.BytesIO()
+    # The export traces with gradients on, where the generator's full-resolution level would
+    # run its trainable matrix-product form (a custom autograd function the tracer does not
+    # follow): export the plain transposed convolution, the same function.
+    generators = [m for m in module.modules() if isinstance(m, Generator)]
+    own = [g.subpixel_head for g in generators]
     t = time.perf_counter()
-    torch.onnx.export(module, batch1, buffer, dynamo=False, opset_version=17,
-                      input_names=["occupancy", "condition"], output_names=["output"],
-                      dynamic_axes={"occupancy": {0: "batch"}, "condition": {0: "batch"},
-                                    "output": {0: "batch"}})
+    try:
+        for generator in generators:
+            generator.subpixel_head = False
+        torch.onnx.export(module, batch1, buffer, dynamo=False, opset_version=17,
+                          input_names=["occupancy", "condition"], output_names=["output"],
+                          dynamic_axes={"occupancy": {0: "batch"}, "condition": {0: "batch"},
+                                        "output": {0: "batch"}})
+    finally:
+        for generator, setting in zip(generators, own):
+            generator.subpixel_head = setting
     return buffer.getvalue(), time.perf_counter() - t
 
 

@@ -883,5 +883,10 @@ def test_the_package_loads_no_pickles_and_serves_only_localhost():
         if re.search(r"""["']0\.0\.0\.0["']""", source):
             unsafe.append(f"{path.relative_to(ROOT)}: binds 0.0.0.0")
     assert unsafe == []
-    ui = [line for line in (ROOT / "Makefile").read_text().splitlines() if "mlflow ui" in line]
-    assert ui and all("--host 127.0.0.1" in line for line in ui)
+    # `make ui` starts MLflow's UI through defonet.tracking.ui, which binds loopback only.
+    ui = [line for line in (ROOT / "Makefile").read_text().splitlines()
+          if "mlflow ui" in line or "defonet.tracking.ui" in line]
+    assert ui and all("--host" not in line or "--host 127.0.0.1" in line for line in ui)
+    from defonet.tracking import ui as ui_module
+
+    assert ui_module.HOST == "127.0.0.1"

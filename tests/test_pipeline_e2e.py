@@ -32,7 +32,9 @@ TINY_DATASETS = {
     "planks": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
 }
 TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14, "planks": 22}
-TINY_TRAIN = "model.resolution=16 data.batch_size=4 image_every_n_epochs=0"
+# At 16³ the slim critic's four stride-2 layers need the full grid (no 32³-style pooling).
+TINY_TRAIN = ("model.resolution=16 model.critic.input_pool=1 data.batch_size=4 "
+              "image_every_n_epochs=0")
 # Fewer plotted cases: each figure costs seconds to draw, the count does not change the code path.
 TINY_EVALUATE = "evaluate.profile_cases=2 evaluate.render_cases=1"
 

@@ -72,7 +72,8 @@ def test_ablation_with_the_real_trainer_covers_every_critic_layer(tmp_path):
 
     report = json.loads((tmp_path / "reports" / "ablation_condition_layer.json").read_text())
     means = {k: g["metrics"]["val/deflection_error_vox"]["mean"] for k, g in report["groups"].items()}
-    assert report["winner"] == min(means, key=means.get)
+    # The winner has the lowest mean (groups can tie: a tiny training may score two layers alike).
+    assert means[report["winner"]] == min(means.values())
     assert {"test/deflection_error_vox", "test/iou"} <= set(report["groups"]["1"]["metrics"])
     assert "margins" not in report  # report.margins is the seed sets' option
 
