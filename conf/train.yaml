@@ -42,7 +42,8 @@ monitor:
   # With init_from, a trained epoch replaces the initial weights as the export only when it
   # beats them on validation by this fraction: a small validation split cannot tell a 3 %
   # gain from noise (measured: the foam fine-tune scored 2.9 % better than its autoencoder on
-  # validation and 20 % worse on the test split). 0 = any gain.
+  # validation and 20 % worse on the test split). 0 = any gain; null = never export the initial
+  # weights (an ablation that measures the fine-tune itself, not whether it beat its start).
   initial_margin: 0.05
 # After training, the exported generator's max-deflection error on the held-out validation
 # split gives a split-conformal margin stored in generator.pt: predictions then carry a

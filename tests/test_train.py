@@ -414,3 +414,8 @@ def test_the_initial_weights_are_replaced_only_by_a_gain_beyond_the_margin():
     highest = GeneratorExport(".", {}, SimpleNamespace(), "h", "val/iou", "max", 0.05)
     highest.best, highest.best_epoch = 0.80, INITIAL_EPOCH
     assert not highest._improves(0.83, initial=False) and highest._improves(0.85, initial=False)
+    # a null margin scores the initial weights but never exports them: the first trained
+    # epoch is the export, however it compares
+    trained_only = GeneratorExport(".", {}, SimpleNamespace(), "h", "val/x", "min", None)
+    assert not trained_only._improves(0.5, initial=True)
+    assert trained_only._improves(9.0, initial=False)

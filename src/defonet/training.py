@@ -133,8 +133,9 @@ def validate_config(cfg: DictConfig) -> None:
     require(metric.startswith("val/"), f"monitor.metric={metric!r} must be a val/ metric")
     require(mode in MONITOR_MODES, f"monitor.mode={mode!r} is not one of {list(MONITOR_MODES)}")
     margin = cfg.monitor.initial_margin
-    require(not isinstance(margin, bool) and isinstance(margin, (int, float))
-            and 0 <= margin < 1, f"monitor.initial_margin={margin!r} must be a number in [0, 1)")
+    require(margin is None or (not isinstance(margin, bool) and isinstance(margin, (int, float))
+                               and 0 <= margin < 1),
+            f"monitor.initial_margin={margin!r} must be a number in [0, 1) or null")
 
 
 def _distill_spec(cfg: DictConfig) -> DistillSpec:
@@ -246,10 +247,11 @@ class GeneratorExport(Callback):
     beats the earlier best, and keeps the history of the epochs before the interruption."""
 
     def __init__(self, model_dir: Path, model_cfg: dict, datamodule: DefoDataModule,
-                 dataset_hash: str, monitor: str, mode: str, initial_margin: float = 0.0):
+                 dataset_hash: str, monitor: str, mode: str,
+                 initial_margin: float | None = 0.0):
         self.model_dir = Path(model_dir)
         self.monitor = monitor
-        self.initial_margin = float(initial_margin)
+        self.initial_margin = None if initial_margin is None else float(initial_margin)
         self.sign = 1.0 if mode == "min" else -1.0  # compare sign * value: lower is better
         self.model_cfg = model_cfg
         self.datamodule = datamodule
@@ -311,7 +313,10 @@ class GeneratorExport(Callback):
 
     def _improves(self, value: float, initial: bool) -> bool:
         """Better than the best so far; over the initial weights (a trained model) only by
-        more than `initial_margin` of their value."""
+        more than `initial_margin` of their value. A null margin never exports the initial
+        weights: they are scored, and the export is the best trained epoch."""
+        if initial and self.initial_margin is None:
+            return False
         if not math.isfinite(self.best):
             return True
         gain = self.sign * (self.best - value)
@@ -491,7 +496,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[Callback] = (),
     logger = _make_logger(cfg, model_dir, dataset_hash, resume is not None, mlflow_parent_run_id)
     monitor, mode = monitor_of(cfg)
     export = GeneratorExport(model_dir, model_cfg, datamodule, dataset_hash, monitor, mode,
-                             float(cfg.monitor.initial_margin))
+                             cfg.monitor.initial_margin)
     best = ModelCheckpoint(dirpath=model_dir / LIGHTNING_DIR, filename=BEST_CKPT_NAME,
                            monitor=monitor, mode=mode, auto_insert_metric_name=False,
                            enable_version_counter=False)
