@@ -169,3 +169,62 @@ def test_beta_ablation_with_the_real_trainer_compares_over_seeds_and_samples(tmp
     assert "95% bootstrap interval" in markdown and "seeds × 4 test samples" in markdown
     parent = MlflowClient(tracking_uri).get_run(result.parent_run_id)
     assert parent.data.tags["ablation.winner.beta"] == report["winner"]
+
+
+def test_a_seed_set_trains_each_seeds_autoencoder_then_its_icgan_and_reports_them(tmp_path):
+    """Two seeds of the chained seed set with the real trainer (one epoch a link): each trial
+    trains the autoencoder, then fine-tunes the IcGAN from it (its first validation scores the
+    autoencoder unchanged), both are scored on the test split, and the report gives n seeds,
+    mean ± std, the bootstrap line and a set-up block read from the trainings' own files."""
+    from defonet.hardware import describe_cpu
+    from defonet.training import INITIAL_EPOCH
+
+    spec, _ = tiny_ablation(
+        tmp_path, "seeds", "sweep.params.seed.choices=[0,1]",
+        "sweep.chain.autoencoder=['loss=autoencoder','trainer.max_epochs=2']",
+        "sweep.chain.icgan=['loss=icgan','optim=finetune','trainer.max_epochs=1']",
+        train_extra=("calibration.alpha=0.5",))
+    run_sweep(spec)
+    study = optuna.load_study(study_name=spec.study_name, storage=spec.storage)
+    assert sorted(t.params["seed"] for t in study.trials) == [0, 1]
+    assert all(t.state == TrialState.COMPLETE for t in study.trials)
+    dataset = open_dataset(tmp_path / "planks")
+    for trial in study.trials:
+        folders = {link: spec.model_dir(trial.number, link) for link in ("autoencoder", "icgan")}
+        records = {link: json.loads((folder / "train_metrics.json").read_text())
+                   for link, folder in folders.items()}
+        # the IcGAN started from this trial's autoencoder: its epoch -1 is the autoencoder
+        initial = next(h for h in records["icgan"]["history"] if h["epoch"] == INITIAL_EPOCH)
+        assert initial["val/deflection_error_vox"] == pytest.approx(
+            records["autoencoder"]["best_value"], rel=1e-5)
+        assert trial.value == trial.user_attrs["icgan:val/deflection_error_vox"]
+        for link, record in records.items():
+            setup = trial.user_attrs[f"{link}:setup"]
+            assert setup["steps"] == record["steps"] > 0
+            assert setup["epochs"] == record["epochs_run"]
+            assert setup["dataset_hash"] == dataset.hash and setup["cpu"] == describe_cpu()
+            assert 0 <= trial.user_attrs[f"{link}:test/verdict_accuracy"] <= 1
+            assert trial.user_attrs[f"{link}:test/chamfer_vox"] >= 0
+        assert trial.user_attrs["autoencoder:setup"]["loss"] == "autoencoder"
+        assert trial.user_attrs["icgan:setup"]["init_from"] == "autoencoder"
+        assert trial.user_attrs["icgan:setup"]["max_epochs"] == 1
+
+    report = json.loads((tmp_path / "reports" / "seeds_bridge.json").read_text())
+    assert report["group_by"] == "chain" and set(report["groups"]) == {"autoencoder", "icgan"}
+    for link, group in report["groups"].items():
+        stat = group["metrics"]["test/deflection_error_vox"]
+        values = [t.user_attrs[f"{link}:test/deflection_error_vox"] for t in study.trials]
+        assert stat["n"] == 2 and stat["mean"] == pytest.approx(np.mean(values))
+        assert stat["std"] == pytest.approx(np.std(values, ddof=1))
+    (comparison,) = report["comparisons"]
+    assert (comparison["seeds_a"], comparison["seeds_b"]) == (2, 2)
+    markdown = (tmp_path / "reports" / "seeds_bridge.md").read_text()
+    setup_block = markdown[markdown.index("## Set-up"):markdown.index("## Results")]
+    for field_name in ("model", "profile", "condition", "max_epochs", "steps", "dataset_hash",
+                       "cpu"):
+        assert f"| {field_name} |" in setup_block
+    assert f"`{dataset.hash[:12]}`" in setup_block and describe_cpu() in setup_block
+    assert "Seeds: 0, 1; 2 trials. Wall time of the sweep:" in setup_block
+    assert "chain=icgan vs chain=autoencoder" in markdown or (
+        "chain=autoencoder vs chain=icgan" in markdown)
+    assert "95% bootstrap interval" in markdown and "## Margins: chain = icgan" in markdown

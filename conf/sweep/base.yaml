@@ -34,4 +34,8 @@ max_retry: 2
 resume: check                         # check: refuse to join a study whose search space or
                                       #   trial config differs; force: join it anyway
 params: {}
+# Trainings a trial runs in turn, each after the first fine-tuned from the one before
+# (init_from its generator.pt), e.g. the pipeline's autoencoder then its IcGAN; each link trains
+# into <trial folder>/<link>, is scored on its own, and `report.group_by: chain` compares them.
+chain: {}
 report: null

@@ -36,3 +36,4 @@ report:
   metrics: [val/deflection_error_vox, val/iou, test/deflection_error_vox, test/iou,
             test/unseen_iou, test/surface_ratio]
   margins: false
+  history: null                       # a markdown file appended as an earlier run

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +28,41 @@ from defonet.evaluation.significance import (
     seed_level_line,
     welch_test,
 )
-from defonet.sweeps.spec import SweepSpec
+from defonet.sweeps.spec import CHAIN_GROUP, SweepSpec
 from defonet.sweeps.testeval import PER_SAMPLE_KEY
 from defonet.tracking import studies as tracking
+
+#: The set-up block's rows: what one training was (`runner.training_setup`), in this order.
+SETUP_FIELDS = ("model", "profile", "condition", "loss", "beta", "init_from", "max_epochs",
+                "epochs", "steps", "dataset_hash", "cpu", "torch")
+
+
+@dataclass(frozen=True)
+class Training:
+    """One trained model of a complete trial: the trial itself, or one link of its chain."""
+
+    number: int
+    params: dict
+    value: float | None
+    user_attrs: dict
+    model_dir: Path
+
+
+def trainings(spec: SweepSpec, trials: Sequence) -> list[Training]:
+    """The complete trials' trained models; a chained trial gives one per link, its params
+    extended by `chain: <link>` and its metrics read from the link's `<link>:` attributes."""
+    out = []
+    for trial in sorted(trials, key=lambda t: t.number):
+        if not spec.chain:
+            out.append(Training(trial.number, dict(trial.params), trial.value,
+                                dict(trial.user_attrs), spec.model_dir(trial.number)))
+            continue
+        for link, _ in spec.chain:
+            prefix = f"{link}:"
+            attrs = {k[len(prefix):]: v for k, v in trial.user_attrs.items() if k.startswith(prefix)}
+            out.append(Training(trial.number, {**trial.params, CHAIN_GROUP: link},
+                                attrs.get(spec.metric), attrs, spec.model_dir(trial.number, link)))
+    return out
 
 
 def aggregate_by(trials: Sequence, group_by: str, metrics: Sequence[str],
@@ -110,7 +143,7 @@ def seed_level_comparisons(groups: dict, winner: str | None, metrics: Sequence[s
     return out
 
 
-def seed_margins(spec: SweepSpec, groups: dict) -> dict:
+def seed_margins(spec: SweepSpec, groups: dict, models: Sequence[Training]) -> dict:
     """Per group: its seeds' own margins against their ensemble's (`evaluation.ensemble`), from
     the trials' `generator.pt` on the experiment's dataset; why not, where it cannot be done."""
     from defonet.data.dataset import open_dataset
@@ -122,7 +155,8 @@ def seed_margins(spec: SweepSpec, groups: dict) -> dict:
     dataset = open_dataset(str(compose_train(spec, []).data.path))
     out = {}
     for key in sorted(groups, key=_sort_key):
-        paths = [spec.trial_dir(n) / "generator.pt" for n in groups[key]["trials"]]
+        paths = [m.model_dir / "generator.pt" for m in models
+                 if str(m.params[spec.report.group_by]) == key]
         try:
             out[key] = compare_margins([load_generator(p) for p in paths], dataset)
         except UserError as exc:  # a seed too few, an uncalibrated or missing checkpoint
@@ -158,11 +192,73 @@ def runner_up_margin(groups: dict, winner: str | None, metric: str, direction: s
     return {"runner_up": runner_up, "margin_to_runner_up": margin, "within_spread": margin <= spread}
 
 
-def ablation_markdown(report: dict) -> str:
+def setup_summary(models: Sequence[Training], trials: Sequence, group_by: str) -> dict:
+    """What the sweep trained, read from its trainings' recorded set-ups (`SETUP_FIELDS`, per
+    group: the distinct values), the seeds, and its wall time: first trial start to last end,
+    and the trials' durations summed (several workers overlap)."""
+    per_group: dict[str, dict] = {}
+    for model in models:
+        setup = model.user_attrs.get("setup") or {}
+        group = per_group.setdefault(str(model.params[group_by]), {f: [] for f in SETUP_FIELDS})
+        for field_name in SETUP_FIELDS:
+            value = setup.get(field_name)
+            if value not in group[field_name]:
+                group[field_name].append(value)
+    starts = [t.datetime_start for t in trials if t.datetime_start is not None]
+    ends = [t.datetime_complete for t in trials if t.datetime_complete is not None]
+    durations = [(t.datetime_complete - t.datetime_start).total_seconds() for t in trials
+                 if t.datetime_start is not None and t.datetime_complete is not None]
+    seeds = sorted({m.params.get("seed") for m in models if m.params.get("seed") is not None})
+    return {"groups": per_group, "seeds": seeds, "trials": len(trials),
+            "wall_s": (max(ends) - min(starts)).total_seconds() if starts and ends else None,
+            "trial_s": float(sum(durations)) if durations else None}
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "unknown"
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+def setup_markdown(setup: dict, group_by: str) -> list[str]:
+    """The report's opening block: one row per set-up field, one column per group (a single
+    column where every group agrees)."""
+    keys = sorted(setup["groups"], key=_sort_key)
+
+    def cell(values: list) -> str:
+        shown = [("–" if v is None else f"`{v[:12]}`" if isinstance(v, str) and len(v) == 64
+                  else str(v)) for v in values]
+        return " / ".join(shown)
+
+    same = all(setup["groups"][k] == setup["groups"][keys[0]] for k in keys) if keys else True
+    columns = keys[:1] if same else keys
+    header = ["every group"] if same else [f"{group_by} = {k}" for k in keys]
+    lines = ["## Set-up", "", "Read from the trainings' own records (composed config, "
+             "train_metrics.json, run_identity.json), not typed.", "",
+             "| | " + " | ".join(header) + " |", "|---|" + "---|" * len(columns)]
+    for field_name in SETUP_FIELDS:
+        lines.append(f"| {field_name} | " + " | ".join(
+            cell(setup["groups"][k][field_name]) for k in columns) + " |")
+    seeds = ", ".join(str(s) for s in setup["seeds"]) or "–"
+    lines += ["", f"Seeds: {seeds}; {setup['trials']} trials. Wall time of the sweep: "
+              f"{_duration(setup['wall_s'])} from the first trial's start to the last one's end "
+              f"({_duration(setup['trial_s'])} of trials summed).", ""]
+    return lines
+
+
+def ablation_markdown(report: dict, history: str = "") -> str:
     metrics = report["metrics"]
-    lines = [f"# Ablation: {report['group_by']} ({report['study_name']})", "",
-             f"Mean ± std over seeds (sample std); winner chosen on `{report['objective']}` "
-             f"({report['direction']}).", ""]
+    title = ("Seed set: " + " then ".join(report["chain"]) if report.get("chain")
+             else f"Ablation: {report['group_by']}")
+    lines = [f"# {title} ({report['study_name']})", ""]
+    if report.get("setup"):
+        lines += setup_markdown(report["setup"], report["group_by"])
+    lines += ["## Results", "",
+              f"Mean ± std over seeds (sample std); winner chosen on `{report['objective']}` "
+              f"({report['direction']}).", ""]
     lines.append("| " + " | ".join([report["group_by"], "seeds"] + metrics) + " |")
     lines.append("|" + "---|" * (len(metrics) + 2))
     for key in sorted(report["groups"], key=_sort_key):
@@ -200,6 +296,8 @@ def ablation_markdown(report: dict) -> str:
                   "seeds' ensemble", ""]
         lines += ([f"Not compared: {result['skipped']}."] if "skipped" in result
                   else margins_table(result))
+    if history.strip():
+        lines += ["", history.strip()]
     return "\n".join(lines) + "\n"
 
 
@@ -234,28 +332,32 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     """Aggregate, write json/md/png under `spec.report.dir`, log them and the means on the parent."""
     assert spec.report is not None
     metrics = list(dict.fromkeys([spec.metric, *spec.report.metrics]))
-    groups = aggregate_by(complete_trials, spec.report.group_by, metrics, spec.metric)
+    models = trainings(spec, complete_trials)
+    groups = aggregate_by(models, spec.report.group_by, metrics, spec.metric)
     report = {
         "study_name": spec.study_name, "group_by": spec.report.group_by,
         "objective": spec.metric, "direction": spec.direction, "metrics": metrics,
         "n_complete": len(complete_trials), "groups": groups,
         "winner": pick_winner(groups, spec.metric, spec.direction),
+        "setup": setup_summary(models, complete_trials, spec.report.group_by),
+        "chain": [link for link, _ in spec.chain],
     }
     report.update(runner_up_margin(groups, report["winner"], spec.metric, spec.direction))
     report["comparisons"] = pairwise_comparisons(
-        per_sample_errors(complete_trials, spec.report.group_by), report["winner"],
+        per_sample_errors(models, spec.report.group_by), report["winner"],
         spec.report.group_by)
     report["seed_level_comparisons"] = seed_level_comparisons(
         groups, report["winner"], metrics, spec.report.group_by)
     if spec.report.margins:
-        report["margins"] = seed_margins(spec, groups)
+        report["margins"] = seed_margins(spec, groups, models)
     folder = Path(spec.report.dir)
     folder.mkdir(parents=True, exist_ok=True)
     json_path = folder / f"{spec.report.name}.json"
     md_path = folder / f"{spec.report.name}.md"
     png_path = folder / f"{spec.report.name}.png"
     outputs.write_text_atomic(json_path, json.dumps(report, indent=1, sort_keys=True) + "\n")
-    outputs.write_text_atomic(md_path, ablation_markdown(report))
+    history = "" if spec.report.history is None else Path(spec.report.history).read_text()
+    outputs.write_text_atomic(md_path, ablation_markdown(report, history))
     ablation_chart(report, png_path)
     for path in (json_path, md_path, png_path):
         tracking.log_file_artifact(client, parent_id, path)

@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from defonet.config import compose
 from defonet.errors import ConfigError, UserError, one_line
-from defonet.sweeps.spec import CRITIC_LAYERS, SweepSpec
+from defonet.sweeps.spec import CHAIN_GROUP, CRITIC_LAYERS, SweepSpec
 from defonet.tracking import pid_alive, redact_credentials, run_exists, worker_identity
 from defonet.tracking import studies as tracking
 from defonet.tracking.stores import create_whole
@@ -44,6 +44,8 @@ PARENT_ATTR = "mlflow_parent_run_id"
 SURPLUS_ATTR = "surplus"
 KILLED_ATTR = "killed"
 OVERRIDES_ATTR = "overrides"
+#: What one training of a trial was (`training_setup`), for the report's set-up block.
+SETUP_ATTR = "setup"
 ERROR_ATTR = "error"
 #: A worker stops after this many failed trials in a row (a broken dataset or config fails
 #: every trial the same way; better one clear line than n_trials tracebacks).
@@ -93,6 +95,36 @@ def compose_train(spec: SweepSpec, overrides: list[str]) -> DictConfig:
     return compose(spec.train_config,
                    experiment + list(spec.train_overrides) + monitor + overrides,
                    conf_dir=conf_dir)
+
+
+def training_setup(cfg: DictConfig, model_dir: Path) -> dict:
+    """What one trial's training was, read from its composed config and from the files the
+    training wrote (`train_metrics.json`, `run_identity.json`): model, profile, condition
+    encoding, epochs and optimiser steps, starting weights, dataset hash, CPU and seconds."""
+    from defonet.training import IDENTITY_FILE, METRICS_FILE
+
+    def read(name: str) -> dict:
+        try:
+            return json.loads((model_dir / name).read_text())
+        except (OSError, ValueError):
+            return {}
+
+    metrics, identity = read(METRICS_FILE), read(IDENTITY_FILE)
+    condition = OmegaConf.to_container(cfg.condition, resolve=True) if "condition" in cfg else {}
+    return {
+        "model": str(OmegaConf.select(cfg, "model.name", default="?")),
+        "profile": str(OmegaConf.select(cfg, "profile_name", default="?")),
+        "condition": str(condition.get("kind", "?")) + (
+            f" {condition['kinds']}" if condition.get("kinds") else ""),
+        "loss": str(OmegaConf.select(cfg, "loss.name", default="?")),
+        "beta": OmegaConf.select(cfg, "loss.beta", default=None),
+        "max_epochs": OmegaConf.select(cfg, "trainer.max_epochs", default=None),
+        "epochs": metrics.get("epochs_run"), "steps": metrics.get("steps"),
+        "init_from": None if cfg.get("init_from") in (None, "") else Path(
+            str(cfg.init_from)).parent.name,
+        "dataset_hash": identity.get("dataset_hash"), "cpu": metrics.get("cpu"),
+        "torch": metrics.get("torch"), "train_seconds": metrics.get("train_seconds"),
+    }
 
 
 def resolve_choices(spec: SweepSpec, probe: DictConfig) -> dict[str, list]:
@@ -270,7 +302,9 @@ def study_signature(spec: SweepSpec) -> dict:
     return {"params": [dataclasses.asdict(p) for p in spec.params],
             "experiment": spec.experiment, "train_config": spec.train_config,
             "train_overrides": list(spec.train_overrides), "metric": spec.metric,
-            "direction": spec.direction}
+            "direction": spec.direction,
+            # only a chained study records its chain: an older study's signature still matches
+            **({"chain": [[link, list(o)] for link, o in spec.chain]} if spec.chain else {})}
 
 
 def _check_signature(study, spec: SweepSpec) -> None:
@@ -555,7 +589,7 @@ class _TrialContext:
             # A retry starts with its killed predecessor's user attrs (Optuna's retry callback
             # copies them): this trial was not killed, and a genuine failure of it must count.
             trial.set_user_attr(KILLED_ATTR, False)
-        from optuna_integration import PyTorchLightningPruningCallback
+        from optuna_integration import PyTorchLightningPruningCallback  # noqa: F401 - the slow import
 
         if not _has_slot(study, trial, n_trials):
             trial.set_user_attr(SURPLUS_ATTR, True)
@@ -564,11 +598,8 @@ class _TrialContext:
         self.last_trial = trial.number
         try:
             values = {p.name: p.suggest(trial, self.choices.get(p.name)) for p in self.spec.params}
-            trial_dir = self.spec.trial_dir(trial.number)
             overrides = [self.spec.param(n).override_for(v) for n, v in values.items()]
-            # A trial's folder is the sweep's own: a rerun study may train into it afresh.
-            overrides += self.tracking_overrides + [f"paths.model_dir={trial_dir.resolve()}",
-                                                    "++overwrite=true"]
+            overrides += self.tracking_overrides + ["++overwrite=true"]
             if not self.spec.register_models:
                 # A trial is a measurement, not a deliverable: registering it would let an
                 # ablation's variant (an autoencoder, a narrower network) take the
@@ -577,31 +608,15 @@ class _TrialContext:
             else:
                 # Asked for: a registered trial competes for @best as a pipeline training does.
                 overrides.append("++logger.move_best_alias=true")
-            trial.set_user_attr(OVERRIDES_ATTR, overrides)
-            cfg = compose_train(self.spec, overrides)
-            pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)
-            tagger = tracking.make_trial_run_tagger(trial, self.parent_id, self.spec.study_name,
-                                                    self.tracking_uri, values)
-            result = self.train_fn(cfg, extra_callbacks=[pruner, tagger],
-                                   mlflow_parent_run_id=self.parent_id)
-            pruner.check_pruned()
-            value = float(result.monitor_value)
-            if not math.isfinite(value):
-                raise ValueError(f"{self.spec.metric} is {value}")
-            for key, metric in (getattr(result, "metrics", None) or {}).items():
-                # the last epoch's validation metrics, for the ablation table and comparisons
-                if key.startswith("val/") and isinstance(metric, (int, float)):
-                    trial.set_user_attr(key, float(metric))
-            if self.evaluate_fn is not None:
-                test = self.evaluate_fn(cfg, result)
-                for key, metric in test.items():
-                    if isinstance(metric, list):  # per-sample values: kept on the trial only
-                        trial.set_user_attr(key, metric)
-                        continue
-                    trial.set_user_attr(key, float(metric))
-                    if tagger.run_id:
-                        self.client.log_metric(tagger.run_id, key, float(metric))
-            trial.set_user_attr(self.spec.metric, value)
+            if not self.spec.chain:
+                return self._train(trial, values, overrides, link=None)
+            start: Path | None = None
+            for link, link_overrides in self.spec.chain:
+                begin = [] if start is None else [f"init_from={start.resolve()}"]
+                value = self._train(trial, {**values, CHAIN_GROUP: link},
+                                    overrides + list(link_overrides) + begin, link=link)
+                start = self.spec.model_dir(trial.number, link) / "generator.pt"
+            # the trial's value is its last link's: the model the chain delivers
             return value
         except Exception as exc:
             import optuna
@@ -612,6 +627,48 @@ class _TrialContext:
             if isinstance(exc, UserError):  # one line says it all: no traceback
                 raise _TrialError(one_line(exc)) from None
             raise _TrialError(str(exc)) from exc
+
+    def _train(self, trial, values: dict, overrides: list[str], link: str | None) -> float:
+        """Train one model of the trial into its folder; record its validation (and test)
+        metrics and its set-up on the trial, under `<link>:` for a chain link."""
+        model_dir = self.spec.model_dir(trial.number, link)
+        # A trial's folder is the sweep's own: a rerun study may train into it afresh.
+        overrides = overrides + [f"paths.model_dir={model_dir.resolve()}"]
+        prefix = "" if link is None else f"{link}:"
+        trial.set_user_attr(OVERRIDES_ATTR, overrides)
+        cfg = compose_train(self.spec, overrides)
+        callbacks = []
+        pruner = None
+        if link is None:
+            from optuna_integration import PyTorchLightningPruningCallback
+
+            pruner = PyTorchLightningPruningCallback(trial, monitor=self.spec.metric)
+            callbacks.append(pruner)
+        tagger = tracking.make_trial_run_tagger(trial, self.parent_id, self.spec.study_name,
+                                                self.tracking_uri, values)
+        result = self.train_fn(cfg, extra_callbacks=[*callbacks, tagger],
+                               mlflow_parent_run_id=self.parent_id)
+        if pruner is not None:
+            pruner.check_pruned()
+        value = float(result.monitor_value)
+        if not math.isfinite(value):
+            raise ValueError(f"{self.spec.metric} is {value}")
+        for key, metric in (getattr(result, "metrics", None) or {}).items():
+            # the last epoch's validation metrics, for the ablation table and comparisons
+            if key.startswith("val/") and isinstance(metric, (int, float)):
+                trial.set_user_attr(prefix + key, float(metric))
+        if self.evaluate_fn is not None:
+            test = self.evaluate_fn(cfg, result)
+            for key, metric in test.items():
+                if isinstance(metric, list):  # per-sample values: kept on the trial only
+                    trial.set_user_attr(prefix + key, metric)
+                    continue
+                trial.set_user_attr(prefix + key, float(metric))
+                if tagger.run_id:
+                    self.client.log_metric(tagger.run_id, key, float(metric))
+        trial.set_user_attr(prefix + SETUP_ATTR, training_setup(cfg, model_dir))
+        trial.set_user_attr(prefix + self.spec.metric, value)
+        return value
 
     def after_trial(self, study, frozen) -> None:
         """Close the trial's run with its outcome; record the value curve on the parent."""

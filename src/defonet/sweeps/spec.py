@@ -26,6 +26,9 @@ CRITIC_LAYERS = "critic_layers"
 
 RESUME_MODES = ("check", "force")
 
+#: `report.group_by: chain` groups a chained sweep's trainings by their link (`sweep.chain`).
+CHAIN_GROUP = "chain"
+
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -108,6 +111,12 @@ class ReportSpec:
     metrics: tuple[str, ...]
     #: also compare each group's seeds' own margins with their ensemble's (evaluation.ensemble)
     margins: bool
+    #: a markdown file appended to the report (an earlier run's table, kept beside the new)
+    history: str | None
+
+    def __post_init__(self) -> None:
+        if self.history is not None and not Path(self.history).is_file():
+            raise ConfigError(f"sweep.report.history={self.history}: no such file")
 
 
 @dataclass(frozen=True)
@@ -147,6 +156,9 @@ class SweepSpec:
     #: check = refuse to join a study started with another search space or trial config;
     #: force = join it anyway
     resume: str
+    #: ((link, overrides), ...): each trial trains every link in order, each after the first
+    #: starting from the previous link's generator (`init_from`); empty = one training a trial
+    chain: tuple[tuple[str, tuple[str, ...]], ...]
 
     def __post_init__(self) -> None:
         if not self.study_name or not str(self.study_name).strip():
@@ -170,9 +182,13 @@ class SweepSpec:
         if self.sampler == "grid" and any(p.kind != "categorical" for p in self.params):
             bad = next(p.name for p in self.params if p.kind != "categorical")
             raise ConfigError(f"sweep.params.{bad}: the grid sampler needs categorical `choices`")
-        if self.report is not None and self.report.group_by not in names:
+        if self.chain and self.pruner.kind != "none":
+            raise ConfigError("sweep.chain: a chained trial trains several models, one pruning "
+                              "curve cannot judge them; set sweep.pruner.kind=none")
+        groups = names + ([CHAIN_GROUP] if self.chain else [])
+        if self.report is not None and self.report.group_by not in groups:
             raise ConfigError(
-                f"sweep.report.group_by={self.report.group_by!r} is not a swept parameter {names}"
+                f"sweep.report.group_by={self.report.group_by!r} is not a swept parameter {groups}"
             )
         if ":" not in self.train_fn:
             raise ConfigError(f"sweep.train_fn={self.train_fn!r} must look like 'module:function'")
@@ -183,6 +199,11 @@ class SweepSpec:
     def trial_dir(self, number: int) -> Path:
         """The folder trial `number` trains into (its `paths.model_dir`)."""
         return Path(self.output_dir) / self.study_name / f"trial_{number:04d}"
+
+    def model_dir(self, number: int, link: str | None = None) -> Path:
+        """Where one training of trial `number` writes: the trial's folder, or for a chain
+        link a folder of that name inside it."""
+        return self.trial_dir(number) if link is None else self.trial_dir(number) / link
 
     def grid_size(self, choices: Mapping[str, Sequence]) -> int:
         return math.prod(len(choices[p.name]) for p in self.params)
@@ -212,6 +233,23 @@ def _params_from(raw) -> tuple[ParamSpec, ...]:
     return tuple(params)
 
 
+def _chain_from(raw) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """`chain` is a mapping link name → list of train overrides, trained in its order."""
+    if raw is None or raw == {}:
+        return ()
+    if not isinstance(raw, Mapping):
+        raise ConfigError("sweep.chain must be a mapping of link name to a list of train overrides")
+    links = []
+    for name, overrides in raw.items():
+        if not str(name).strip() or "/" in str(name) or ":" in str(name):
+            raise ConfigError(f"sweep.chain: link name {name!r} must be a plain folder name")
+        if isinstance(overrides, str) or not isinstance(overrides, Sequence) or not all(
+                isinstance(o, str) for o in overrides):
+            raise ConfigError(f"sweep.chain.{name} must be a list of train overrides (strings)")
+        links.append((str(name), tuple(overrides)))
+    return tuple(links)
+
+
 def sweep_spec_from_config(cfg: DictConfig | Mapping) -> SweepSpec:
     """Build a `SweepSpec` from the `sweep` node of `conf/sweep.yaml`; a missing, unknown or
     mistyped key, or a bad value, is one ConfigError naming it."""
@@ -224,8 +262,8 @@ def sweep_spec_from_config(cfg: DictConfig | Mapping) -> SweepSpec:
         raise ConfigError("sweep.report must be null or a mapping with group_by, name, dir, "
                           "metrics, margins")
     report = None if report is None else spec_from_mapping(ReportSpec, report, "sweep.report")
-    values = {k: v for k, v in raw.items() if k not in ("params", "pruner", "report")}
+    values = {k: v for k, v in raw.items() if k not in ("params", "pruner", "report", "chain")}
     if values.get("train_conf_dir") is not None:
         values["train_conf_dir"] = str(Path(values["train_conf_dir"]))
     return spec_from_mapping(SweepSpec, values, "sweep", params=_params_from(raw.get("params")),
-                             pruner=pruner, report=report)
+                             pruner=pruner, report=report, chain=_chain_from(raw.get("chain")))

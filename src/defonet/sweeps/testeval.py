@@ -2,7 +2,9 @@
 
 The same readout the training validation uses (`geometry.readout`): max deflection in voxels of
 the prediction vs the target, each against the undeformed body, plus the IoU of the binary
-grids and the evaluation's realism measures (unseen IoU, surface ratio: `evaluation.metrics`).
+grids and the evaluation's realism measures (unseen IoU, surface ratio, Chamfer distance:
+`evaluation.metrics`); for a calibrated checkpoint, its intervals' coverage and width and its
+three-way verdicts at the robot's clearance against the FEM's.
 """
 
 from __future__ import annotations
@@ -34,9 +36,9 @@ PER_SAMPLE_KEY = "test/deflection_errors_vox"
 
 def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
     """{"test/deflection_error_vox", "test/iou", "test/unseen_iou", "test/surface_ratio",
-    "test/n"} on the dataset's test split (means; the unseen IoU over the samples where it is
-    defined), the per-sample errors under `PER_SAMPLE_KEY` (a list) and, for a calibrated
-    checkpoint, `interval_metrics`."""
+    "test/chamfer_vox", "test/n"} on the dataset's test split (means; the unseen IoU and the
+    Chamfer distance over the samples where they are defined), the per-sample errors under
+    `PER_SAMPLE_KEY` (a list) and, for a calibrated checkpoint, `interval_metrics`."""
     import torch
 
     from defonet.data.dataset import open_dataset
@@ -50,7 +52,7 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
     if not indices:
         raise DataError(f"dataset {cfg.data.path} has no test split to evaluate")
     kind = model.readout_kind
-    errors, ious, unseen, surface, predicted_m = [], [], [], [], []
+    errors, ious, unseen, surface, chamfer, predicted_m = [], [], [], [], [], []
     for start in range(0, len(indices), batch_size):
         rows = [dataset.arrays(i) for i in indices[start:start + batch_size]]
         inputs = np.stack([r["input"] for r in rows])
@@ -68,6 +70,8 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
             ious.append(metrics.iou(occupied[k], row["target_binary"]))
             unseen.append(metrics.unseen_iou(occupied[k], row["target_binary"], row["input"]))
             surface.append(metrics.surface_ratio(occupied[k], row["target_binary"]))
+            chamfer.append(metrics.chamfer_distance_m(occupied[k], row["target_binary"],
+                                                      dataset.grid) / dataset.grid.pitch_m)
             if model.calibration is not None:
                 predicted_m.append(max_deflection(row[reference_key], output[k], dataset.grid,
                                                   kind).max_m)
@@ -78,6 +82,7 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
         "test/iou": float(np.mean(ious)),
         "test/unseen_iou": _finite_mean(unseen),
         "test/surface_ratio": _finite_mean(surface),
+        "test/chamfer_vox": _finite_mean(chamfer),
         "test/n": float(len(indices)),
         PER_SAMPLE_KEY: [float(e) if np.isfinite(e) else None for e in errors],
         **intervals,
@@ -85,12 +90,17 @@ def evaluate_test_split(cfg: DictConfig, result, batch_size: int = 8) -> dict:
 
 
 def interval_metrics(calibration, dataset, indices, predicted_m) -> dict:
-    """{"test/coverage", "test/interval_width_cm"}: the fraction of test samples whose FEM max
-    deflection lies in the calibrated interval around the prediction, and the intervals' mean
-    full width (NaN when every one is unbounded: a margin from too few samples). Refuses a
-    margin measured on any of these samples."""
+    """{"test/coverage", "test/interval_width_cm", "test/verdict_accuracy",
+    "test/verdicts_uncertain", "test/unsafe_called_safe"}: the fraction of test samples whose
+    FEM max deflection lies in the calibrated interval around the prediction, the intervals'
+    mean full width (NaN when every one is unbounded: a margin from too few samples), and the
+    three-way verdicts at the robot's clearance (`planning.safety`): the share decided and
+    agreeing with the FEM, the share uncertain, and how many the FEM calls unsafe were called
+    safe. Refuses a margin measured on any of these samples."""
     from defonet.evaluation.coverage import check_disjoint
+    from defonet.evaluation.scenarios import CLEARANCE_M
     from defonet.models.calibration import covered
+    from defonet.planning.safety import SAFE, UNCERTAIN, UNSAFE, assess
 
     entries = [dataset.samples_meta[i] for i in indices]
     check_disjoint(calibration, [e["name"] for e in entries], "the trial's generator.pt")
@@ -98,8 +108,17 @@ def interval_metrics(calibration, dataset, indices, predicted_m) -> dict:
     fem_m = [float(e.get("meta", {}).get("max_deflection_m", np.nan)) for e in entries]
     half_m = np.asarray([calibration.half_width_m(p, c)
                          for p, c in zip(predicted_m, conditions, strict=True)])
+    statuses = [assess(p, CLEARANCE_M, h, calibration.confidence).status
+                for p, h in zip(predicted_m, half_m, strict=True)]
+    fem_unsafe = [bool(np.isfinite(f) and f >= CLEARANCE_M) for f in fem_m]
+    right = [(s == SAFE and not u) or (s == UNSAFE and u)
+             for s, u in zip(statuses, fem_unsafe, strict=True)]
     return {"test/coverage": float(np.mean(covered(calibration, predicted_m, fem_m, conditions))),
-            "test/interval_width_cm": _finite_mean(200.0 * half_m)}
+            "test/interval_width_cm": _finite_mean(200.0 * half_m),
+            "test/verdict_accuracy": float(np.mean(right)),
+            "test/verdicts_uncertain": float(np.mean([s == UNCERTAIN for s in statuses])),
+            "test/unsafe_called_safe": float(sum(s == SAFE and u for s, u in zip(
+                statuses, fem_unsafe, strict=True)))}
 
 
 def _finite_mean(values) -> float:
