@@ -1,8 +1,9 @@
-# The ablations: the critic's condition layer (every valid layer × 3 seeds), the loss weight
-# beta (4 values × 3 seeds), the first levels' width (2 × 5 seeds) and the narrower network
-# distilled from the pipeline's model (2 × 5 seeds), all on the bridge dataset. Fifteen, twelve,
-# ten and ten trainings do not fit the default CPU budget, so they live outside the default
-# target:
+# The ablations: the critic's condition layer (every valid layer × 3 seeds) and the loss weight
+# beta (4 values × 3 seeds), each trial a fine-tune of the pipeline's bridge autoencoder at the
+# pipeline's budget; the first levels' width (2 × 5 seeds) and the narrower network distilled
+# from the pipeline's model (2 × 5 seeds), on the bridge dataset; and the seed sets, 5 seeds of
+# the pipeline's autoencoder-then-IcGAN per paper experiment. They train for hours on 2 cores,
+# so they live outside the default target (run `dvc repro` first: they read its models):
 #   dvc repro sweeps/dvc.yaml
 stages:
   ablation_condition_layer:
@@ -20,6 +21,8 @@ stages:
       - conf/model
       - conf/loss
       - data/datasets/bridge
+      - models/bridge_ae
+      - reports/history
     outs:
       - reports/ablation_condition_layer.md:
           cache: false
@@ -28,8 +31,8 @@ stages:
       - reports/ablation_condition_layer.json:
           cache: false
 
-  # How much the critic is worth: beta in {0.9, 0.95, 0.99, 1.0} × 3 seeds on the bridge, 3
-  # epochs each (equal epochs, not equal time: the critic-free beta = 1 runs ~3x faster).
+  # How much the critic is worth: beta in {0.9, 0.95, 0.99, 1.0} × 3 seeds on the bridge, each
+  # the pipeline's 8-epoch fine-tune (equal epochs, not equal time: beta = 1 has no critic).
   ablation_beta:
     wdir: ..
     cmd: python src/sweep.py sweep=beta_ablation
@@ -47,6 +50,8 @@ stages:
       - conf/model
       - conf/loss
       - data/datasets/bridge
+      - models/bridge_ae
+      - reports/history
     outs:
       - reports/ablation_beta.md:
           cache: false
@@ -111,10 +116,10 @@ stages:
       - reports/ablation_distill.json:
           cache: false
 
-  # IcGAN (beta 0.95) against the autoencoder alone (beta 1.0) over 3 seeds, per experiment
-  # (3 epochs each; foam, which needs more, is its own stage below).
+  # The pipeline's IcGAN against its autoencoder over 5 seeds, per paper experiment: each seed
+  # trains the autoencoder (24 epochs) and fine-tunes the IcGAN from it (8), as dvc.yaml does.
   seeds:
-    foreach: [bridge, generalisation]
+    foreach: [bridge, foam, generalisation]
     do:
       wdir: ..
       cmd: python src/sweep.py sweep=seeds sweep.experiment=${item}
@@ -140,28 +145,19 @@ stages:
         - reports/seeds_${item}.json:
             cache: false
 
-  # The same on foam, at 16 epochs (conf/sweep/seeds_foam.yaml says why).
-  seeds_foam:
+  # The paper's claims beside what the reports above found: reports/claims.json and the
+  # README's claims table (rewritten, not an output, as the report stage does with its results).
+  claims:
     wdir: ..
-    cmd: python src/sweep.py sweep=seeds_foam
+    cmd: python src/claims.py --readme README.md
     deps:
-      - src/sweep.py
-      - src/defonet/sweeps
-      - src/defonet/evaluation/significance.py
-      - src/defonet/training.py
-      - src/defonet/models
-      - src/defonet/data
-      - conf/sweep.yaml
-      - conf/sweep
-      - conf/train.yaml
-      - conf/model
-      - conf/loss
-      - conf/experiment/foam.yaml
-      - data/datasets/foam
-    outs:
-      - reports/seeds_foam.md:
-          cache: false
-      - reports/seeds_foam.png
+      - src/claims.py
+      - src/defonet/sweeps/claims.py
+      - reports/ablation_condition_layer.json
+      - reports/ablation_beta.json
+      - reports/seeds_bridge.json
+      - reports/seeds_foam.json
+      - reports/seeds_generalisation.json
     metrics:
-      - reports/seeds_foam.json:
+      - reports/claims.json:
           cache: false

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import optuna
@@ -143,10 +145,13 @@ def test_seeded_tpe_repeats_its_suggestions(stores, tmp_path):
     assert params[0] == params[1] and params[0][0] != params[0][1]
 
 
-def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores):
+def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores, tmp_path):
+    history = tmp_path / "earlier.md"
+    history.write_text("## Earlier run: one epoch\n\n| layer | error |\n")
     spec, _ = sweep_from_overrides(sweep_overrides(
         stores, sweep="condition_layer_ablation", train_overrides="['trainer.max_epochs=1']",
-        evaluate_fn="sweep_support:fake_test_metrics", **{"report.dir": str(stores["reports"])}))
+        evaluate_fn="sweep_support:fake_test_metrics",
+        **{"report.dir": str(stores["reports"]), "report.history": str(history)}))
     result = run_sweep(spec)
     study = optuna.load_study(study_name=spec.study_name, storage=stores["storage"])
     cells = sorted((t.params["condition_layer"], t.params["seed"]) for t in study.trials)
@@ -169,6 +174,10 @@ def test_condition_layer_ablation_covers_the_grid_and_reports_the_winner(stores)
     assert report["margin_to_runner_up"] == pytest.approx(0.6)
     markdown = (stores["reports"] / "ablation_condition_layer.md").read_text()
     assert "1 **(winner)**" in markdown and "±" in markdown
+    # it opens with its set-up and ends with the earlier run it is set against
+    assert markdown.index("## Set-up") < markdown.index("## Results")
+    assert "Seeds: 0, 1, 2; 9 trials." in markdown
+    assert markdown.rstrip().endswith("## Earlier run: one epoch\n\n| layer | error |")
     png = (stores["reports"] / "ablation_condition_layer.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -235,32 +244,59 @@ def test_a_resumed_grid_sweep_runs_every_cell_once(stores):
     assert cells == [(layer, seed) for layer in (0, 1, 2) for seed in (0, 1, 2)]
 
 
-@pytest.mark.parametrize("option, group_by, values, experiment, epochs", [
-    ("condition_layer_ablation", "condition_layer", None, "bridge", None),
-    ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0), "bridge", 3),
-    ("seeds", "beta", (0.95, 1.0), "bridge", 3),
-    ("seeds_foam", "beta", (0.95, 1.0), "foam", 16),  # foam learns its dent late
+@pytest.mark.parametrize("option, group_by, values", [
+    ("condition_layer_ablation", "condition_layer", None),
+    ("beta_ablation", "beta", (0.9, 0.95, 0.99, 1.0)),
 ])
-def test_ablation_specs_compose_over_three_seeds_at_equal_epochs(option, group_by, values,
-                                                                 experiment, epochs):
-    """The shipped ablations validate, sweep their parameter × seeds 0..2 on a grid without
-    pruning, and (beta) fix the epochs rather than the time, so the critic-free beta = 1 gets
-    no more training than the IcGAN."""
+def test_ablation_specs_sweep_their_parameter_over_three_seeds_at_equal_epochs(option, group_by,
+                                                                              values):
+    """The shipped ablations validate and sweep their parameter × seeds 0..2 on a grid without
+    pruning, every trial the same fixed number of epochs (tests/test_training_budgets.py checks
+    that it is the pipeline's bridge fine-tune), and keep their earlier run as history."""
     spec, _ = sweep_from_overrides([f"sweep={option}"])
     params = {p.name: p for p in spec.params}
     assert set(params) == {group_by, "seed"} and params["seed"].choices == (0, 1, 2)
     assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
-    assert spec.report.group_by == group_by and spec.experiment == experiment
+    assert spec.report.group_by == group_by and spec.experiment == "bridge" and not spec.chain
+    assert "trainer.max_time=null" in spec.train_overrides
+    assert Path(spec.report.history).is_file()
     if values is not None:
         assert params["beta"].choices == values and params["beta"].override == "loss.beta"
-        assert f"trainer.max_epochs={epochs}" in spec.train_overrides
-        assert "trainer.max_time=null" in spec.train_overrides
-    other, _ = sweep_from_overrides([f"sweep={option}", "sweep.experiment=generalisation"])
-    assert other.study_name == f"{other.name}-generalisation"
-    if option.startswith("seeds"):
-        assert spec.report.name == f"seeds_{experiment}"
-        assert other.report.name == "seeds_generalisation"
-        assert {"test/coverage", "test/interval_width_cm"} <= set(spec.report.metrics)
+
+
+@pytest.mark.parametrize("experiment", ["bridge", "foam", "generalisation"])
+def test_the_seed_set_trains_the_pipelines_two_models_over_five_seeds(experiment):
+    """A seed set is one trial per seed, each the autoencoder then the IcGAN fine-tuned from
+    it, grouped by link; its report is named after the experiment and reads the realism
+    measures, the intervals and the verdicts."""
+    spec, _ = sweep_from_overrides(["sweep=seeds", f"sweep.experiment={experiment}"])
+    assert [p.name for p in spec.params] == ["seed"]
+    assert spec.param("seed").choices == (0, 1, 2, 3, 4)
+    assert [link for link, _ in spec.chain] == ["autoencoder", "icgan"]
+    assert spec.report.group_by == "chain" and spec.pruner.kind == "none"
+    assert spec.study_name == f"seeds-{experiment}" and spec.report.name == f"seeds_{experiment}"
+    assert {"test/unseen_iou", "test/surface_ratio", "test/chamfer_vox", "test/coverage",
+            "test/interval_width_cm", "test/verdict_accuracy"} <= set(spec.report.metrics)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"report": {"history": "no/such/file.md"}}, "sweep.report.history=no/such/file.md: no such file"),
+    ({"pruner": {"kind": "median"}}, "sweep.chain: a chained trial trains several models"),
+    ({"chain": {"autoencoder": "loss=autoencoder"}}, "sweep.chain.autoencoder must be a list"),
+    ({"chain": {"a/b": []}}, "sweep.chain: link name 'a/b' must be a plain folder name"),
+    ({"report": {"group_by": "beta"}}, "sweep.report.group_by='beta' is not a swept parameter"),
+])
+def test_a_bad_chain_or_report_setting_is_one_config_error(change, message):
+    from omegaconf import OmegaConf
+
+    from defonet.config import compose
+    from defonet.sweeps import sweep_spec_from_config
+
+    raw = OmegaConf.to_container(compose("sweep", ["sweep=seeds"]).sweep, resolve=True)
+    for key, value in change.items():
+        raw[key] = value if key == "chain" else {**raw[key], **value}
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        sweep_spec_from_config(raw)
 
 
 def named_widths(choice: str) -> list[int]:

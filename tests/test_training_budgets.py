@@ -105,3 +105,59 @@ def test_no_stage_command_holds_a_double_space(dvc_file):
     # the end of a command, never between two words.
     for name, command in _stage_commands(REPO / dvc_file):
         assert "  " not in command.strip(), f"{name}: {command!r}"
+
+
+#: What may differ between a sweep's training and the pipeline's: names, folders, logging.
+RUN_PLUMBING = ("experiment_name", "paths", "logger", "run_dir", "sweep_dir", "overwrite",
+                "init_from", "seed")
+
+
+def _learning_config(cfg) -> dict:
+    from omegaconf import OmegaConf
+
+    raw = OmegaConf.to_container(cfg, resolve=False)
+    return {k: v for k, v in raw.items() if k not in RUN_PLUMBING}
+
+
+def _pipeline_config(stage: str):
+    command = dict(TRAININGS)[stage]
+    return compose("train", _overrides(command, "src/train.py"))
+
+
+@pytest.mark.parametrize("experiment", ["bridge", "foam", "generalisation"])
+def test_a_seed_set_trains_exactly_the_pipelines_autoencoder_and_icgan(experiment):
+    """Each link of the seed set composes the config its pipeline stage trains (same model,
+    loss, schedule, epochs, data), so the seed set measures the pipeline's own models; the IcGAN
+    link starts from the autoencoder link as the pipeline's IcGAN starts from its autoencoder."""
+    from defonet.sweeps import sweep_from_overrides
+    from defonet.sweeps.runner import compose_train
+
+    spec, _ = sweep_from_overrides(["sweep=seeds", f"sweep.experiment={experiment}"])
+    links = dict(spec.chain)
+    autoencoder = next(k for k, v in PARAMS["autoencoders"].items()
+                       if v["experiment"] == experiment)
+    icgan = next(k for k, v in PARAMS["experiments"].items()
+                 if v["experiment"] == experiment and v["init_from"] == autoencoder)
+    for link, stage in (("autoencoder", f"train_autoencoder@{autoencoder}"),
+                        ("icgan", f"train@{icgan}")):
+        swept = compose_train(spec, list(links[link]) + ["seed=3"])
+        assert _learning_config(swept) == _learning_config(_pipeline_config(stage)), link
+        assert swept.seed == 3
+    assert list(links) == ["autoencoder", "icgan"]
+
+
+@pytest.mark.parametrize("option", ["condition_layer_ablation", "beta_ablation"])
+def test_the_bridge_ablations_train_the_pipelines_bridge_fine_tune(option):
+    """A trial of the condition-layer or beta ablation at its parameter's pipeline value is
+    the pipeline's bridge IcGAN: the same fine-tune of models/bridge_ae, the same budget; only
+    its export is the best trained epoch (monitor.initial_margin null), not the autoencoder."""
+    from defonet.sweeps import sweep_from_overrides
+    from defonet.sweeps.runner import compose_train
+
+    spec, _ = sweep_from_overrides([f"sweep={option}"])
+    pipeline = _pipeline_config("train@bridge")
+    swept = compose_train(spec, [])
+    assert swept.init_from == pipeline.init_from == "models/bridge_ae/generator.pt"
+    assert swept.monitor.initial_margin is None and pipeline.monitor.initial_margin == 0.05
+    swept.monitor.initial_margin = pipeline.monitor.initial_margin
+    assert _learning_config(swept) == _learning_config(pipeline)
