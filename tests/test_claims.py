@@ -102,3 +102,14 @@ def test_a_seed_set_names_the_better_method_per_measure_or_none():
     # columns in the order error, IoU, surface ratio, Chamfer (measures no row has are left out)
     assert "| report | max-deflection error | IoU | surface ratio | Chamfer |" in text
     assert "| seeds_bridge | icgan | autoencoder | icgan | n.s. |" in text
+
+
+def test_a_claim_against_named_groups_ignores_the_others():
+    beta = next(c for c in claims.PAPER_CLAIMS if c.report == "ablation_beta")
+    report = {"winner": "0.9", "comparisons": [
+        comparison("0.9", "0.95", -0.05, -0.08, -0.02),   # not the claim: 0.9 is also adversarial
+        comparison("0.9", "1.0", -0.06, -0.09, -0.03),
+        comparison("0.95", "1.0", -0.01, -0.03, -0.005)]}
+    found = claims.finding(beta, report)
+    assert [a["other"] for a in found["against"]] == ["1.0"]
+    assert found["verdict"] == claims.SUPPORTED

@@ -72,6 +72,17 @@ def test_link_checker_sees_a_broken_link_and_anchor(tmp_path):
     assert not HISTORY.search("draws the deflection profiles")
 
 
+def test_readme_claims_block_is_what_the_committed_claims_digest_renders():
+    from defonet.sweeps import claims
+
+    digest = json.loads((REPO / "reports" / "claims.json").read_text(encoding="utf-8"))
+    text = README.read_text(encoding="utf-8")
+    block = text.split(claims.START_MARKER, 1)[1].split(claims.END_MARKER, 1)[0]
+    assert block == "\n" + claims.claims_markdown(digest)
+    # and the digest is what the committed sweep reports say
+    assert digest == claims.claims_digest(REPO / "reports")
+
+
 def test_readme_results_block_is_what_the_committed_digest_renders():
     digest = results.read_results(REPO / "reports" / "results.json")
     text = README.read_text(encoding="utf-8")

@@ -33,6 +33,8 @@ class Claim:
     claim: str
     favoured: str  # the group the paper favours, as the report names it
     label: str  # how the README names the favoured group against the others
+    #: the groups the claim sets the favoured one against (empty: every other group)
+    against: tuple[str, ...] = ()
 
 
 PAPER_CLAIMS = (
@@ -43,7 +45,7 @@ PAPER_CLAIMS = (
     Claim("seeds_generalisation", "the IcGAN generalises to unseen lengths better than the "
           "autoencoder alone", "icgan", "IcGAN vs autoencoder, 5 seeds"),
     Claim("ablation_beta", "the adversarial term helps (β = 0.95 against β = 1, no critic)",
-          "0.95", "β ∈ {0.9, 0.95, 0.99, 1}, equal steps, 3 seeds"),
+          "0.95", "β ∈ {0.9, 0.95, 0.99, 1}, equal steps, 3 seeds", against=("1.0",)),
     Claim("ablation_condition_layer", "the critic takes the condition best at its second layer",
           "1", "layers 0–4, 3 seeds"),
 )
@@ -102,6 +104,8 @@ def finding(claim: Claim, report: dict) -> dict:
         if claim.favoured not in pair:
             continue
         sign = 1.0 if pair[0] == claim.favoured else -1.0
+        if claim.against and (pair[1] if sign > 0 else pair[0]) not in claim.against:
+            continue
         low, high = sorted((sign * comparison["low"], sign * comparison["high"]))
         against.append({"other": pair[1] if sign > 0 else pair[0],
                         "difference": sign * comparison["difference"], "low": low, "high": high,
