@@ -58,6 +58,23 @@ def test_pairing_over_samples_removes_the_samples_spread():
     assert result["high"] == pytest.approx(-0.05) and result["significant"]
 
 
+def test_pairing_over_seeds_removes_the_seeds_spread():
+    """Each seed's B is its A plus 0.03 (B fine-tuned from A): seeds scattering by ±0.2 hide
+    the gap from independent resampling, not from resampling the pairs together."""
+    rng = np.random.default_rng(2)
+    a = rng.uniform(0.2, 0.6, 40) + np.c_[[-0.2, 0.0, 0.2, 0.1, -0.1]] + rng.normal(0, 0.01,
+                                                                                 (5, 40))
+    b = a + 0.03
+    independent = bootstrap_difference(a, b)
+    paired = bootstrap_difference(a, b, paired=True)
+    assert independent["difference"] == paired["difference"] == pytest.approx(-0.03)
+    assert not independent["significant"]
+    assert paired["significant"] and paired["high"] == pytest.approx(-0.03)
+    assert "over 5 paired seeds" in comparison_line("a", "b", paired)
+    with pytest.raises(ValueError, match="one shape"):
+        bootstrap_difference(a, b[:4], paired=True)
+
+
 def test_errors_on_other_samples_are_refused():
     with pytest.raises(ValueError, match="same samples"):
         bootstrap_difference(np.zeros((3, 40)), np.zeros((3, 39)))
@@ -88,3 +105,22 @@ def test_welch_test_keeps_overlap_and_too_few_seeds_from_counting():
         result = welch_test(a, b)
         assert result["p"] is None and not result["significant"]
         assert "not testable" in seed_level_line("m", "a", "b", result)
+
+
+def test_the_paired_t_test_is_the_one_sample_test_of_the_differences():
+    from scipy import stats
+
+    from defonet.evaluation.significance import paired_t_test
+
+    a = [0.90, 0.92, 0.88, 0.95, 0.91]
+    b = [0.87, 0.90, 0.86, 0.91, 0.90]
+    result = paired_t_test(a, b)
+    differences = np.subtract(a, b)
+    assert result["difference"] == pytest.approx(differences.mean())
+    assert result["p"] == pytest.approx(stats.ttest_1samp(differences, 0.0).pvalue)
+    assert result["significant"] and result["paired"]
+    # Welch over the same values cannot see it: the seeds' own spread is larger than the gap
+    assert not welch_test(a, b)["significant"]
+    assert "over 5 paired seeds, paired t-test p =" in seed_level_line("test/iou", "a", "b", result)
+    # a pair with a missing side is dropped, not shifted
+    assert paired_t_test([0.9, None, 0.8], [0.8, 0.7, 0.6])["seeds_a"] == 2

@@ -217,7 +217,9 @@ def test_a_seed_set_trains_each_seeds_autoencoder_then_its_icgan_and_reports_the
         assert stat["n"] == 2 and stat["mean"] == pytest.approx(np.mean(values))
         assert stat["std"] == pytest.approx(np.std(values, ddof=1))
     (comparison,) = report["comparisons"]
-    assert (comparison["seeds_a"], comparison["seeds_b"]) == (2, 2)
+    # each seed's IcGAN was fine-tuned from that seed's autoencoder: the seeds are paired
+    assert (comparison["seeds_a"], comparison["seeds_b"], comparison["paired"]) == (2, 2, True)
+    assert all(c["paired"] for c in report["seed_level_comparisons"] if c["p"] is not None)
     markdown = (tmp_path / "reports" / "seeds_bridge.md").read_text()
     setup_block = markdown[markdown.index("## Set-up"):markdown.index("## Results")]
     for field_name in ("model", "profile", "condition", "max_epochs", "steps", "dataset_hash",
@@ -227,4 +229,5 @@ def test_a_seed_set_trains_each_seeds_autoencoder_then_its_icgan_and_reports_the
     assert "Seeds: 0, 1; 2 trials. Wall time of the sweep:" in setup_block
     assert "chain=icgan vs chain=autoencoder" in markdown or (
         "chain=autoencoder vs chain=icgan" in markdown)
-    assert "95% bootstrap interval" in markdown and "## Margins: chain = icgan" in markdown
+    assert "95% bootstrap interval" in markdown and "over 2 paired seeds × 4" in markdown
+    assert "## Margins: chain = icgan" in markdown

@@ -25,6 +25,7 @@ from defonet.evaluation.ensemble import margins_table
 from defonet.evaluation.significance import (
     bootstrap_difference,
     comparison_line,
+    paired_t_test,
     seed_level_line,
     welch_test,
 )
@@ -104,10 +105,10 @@ def per_sample_errors(trials: Sequence, group_by: str) -> dict[str, np.ndarray]:
 
 
 def pairwise_comparisons(errors: dict[str, np.ndarray], winner: str | None,
-                         group_by: str) -> list[dict]:
+                         group_by: str, paired: bool = False) -> list[dict]:
     """Every pair of groups: difference of mean test error (voxels) and its bootstrap interval
     over seeds × samples; the winner's pairs first (the winner as A), then the others in
-    order."""
+    order. `paired`: row k of every group is one seed's training (a chain's links)."""
     keys = sorted(errors, key=_sort_key)
     pairs = [(winner, k) for k in keys if winner in errors and k != winner]
     pairs += [(a, b) for i, a in enumerate(keys) for b in keys[i + 1:] if winner not in (a, b)]
@@ -115,16 +116,18 @@ def pairwise_comparisons(errors: dict[str, np.ndarray], winner: str | None,
     for a, b in pairs:
         if errors[a].shape[1] != errors[b].shape[1]:
             continue
-        result = bootstrap_difference(errors[a], errors[b])
+        result = bootstrap_difference(errors[a], errors[b],
+                                      paired=paired and errors[a].shape == errors[b].shape)
         out.append({"a": a, "b": b, **result,
                     "line": comparison_line(f"{group_by}={a}", f"{group_by}={b}", result)})
     return out
 
 
 def seed_level_comparisons(groups: dict, winner: str | None, metrics: Sequence[str],
-                           group_by: str) -> list[dict]:
+                           group_by: str, paired: bool = False) -> list[dict]:
     """The winner against every other group on each test metric other than the per-sample
-    deflection error (which `pairwise_comparisons` covers), over the seeds' values."""
+    deflection error (which `pairwise_comparisons` covers), over the seeds' values (`paired`:
+    one seed's value in each group is a pair, when both groups hold every seed's)."""
     if winner is None:
         return []
     out = []
@@ -136,7 +139,10 @@ def seed_level_comparisons(groups: dict, winner: str | None, metrics: Sequence[s
             b = groups[other]["metrics"].get(metric)
             if other == winner or a is None or b is None:
                 continue
-            result = welch_test(a["values"], b["values"])
+            same_seeds = groups[winner]["seeds"] == groups[other]["seeds"] and len(
+                a["values"]) == len(b["values"]) == len(groups[winner]["seeds"])
+            result = (paired_t_test(a["values"], b["values"]) if paired and same_seeds
+                      else welch_test(a["values"], b["values"]))
             out.append({"metric": metric, "a": winner, "b": other, **result,
                         "line": seed_level_line(metric, f"{group_by}={winner}",
                                                 f"{group_by}={other}", result)})
@@ -286,8 +292,11 @@ def ablation_markdown(report: dict, history: str = "") -> str:
             lines += [f"- {c['line']}." for c in comparisons]
         seed_level = report.get("seed_level_comparisons") or []
         if seed_level:
+            seeds = min(c["seeds_a"] for c in seed_level)
+            test = ("a paired t-test over seeds" if all(c.get("paired") for c in seed_level)
+                    else "Welch's t-test")
             lines += ["", "Other test metrics, the winner against each group over the seeds' "
-                      "values (Welch's t-test; with 3 seeds a side it has little power):", ""]
+                      f"values ({test}; with {seeds} seeds a side it has little power):", ""]
             lines += [f"- {c['line']}." for c in seed_level]
     else:
         lines.append("No complete trial yet: no winner.")
@@ -334,6 +343,8 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     metrics = list(dict.fromkeys([spec.metric, *spec.report.metrics]))
     models = trainings(spec, complete_trials)
     groups = aggregate_by(models, spec.report.group_by, metrics, spec.metric)
+    # a chain's links are paired by seed: link k of a trial was trained from link k - 1
+    paired = bool(spec.chain) and spec.report.group_by == CHAIN_GROUP
     report = {
         "study_name": spec.study_name, "group_by": spec.report.group_by,
         "objective": spec.metric, "direction": spec.direction, "metrics": metrics,
@@ -345,9 +356,9 @@ def write_ablation_report(spec: SweepSpec, complete_trials: Sequence, client, pa
     report.update(runner_up_margin(groups, report["winner"], spec.metric, spec.direction))
     report["comparisons"] = pairwise_comparisons(
         per_sample_errors(models, spec.report.group_by), report["winner"],
-        spec.report.group_by)
+        spec.report.group_by, paired=paired)
     report["seed_level_comparisons"] = seed_level_comparisons(
-        groups, report["winner"], metrics, spec.report.group_by)
+        groups, report["winner"], metrics, spec.report.group_by, paired=paired)
     if spec.report.margins:
         report["margins"] = seed_margins(spec, groups, models)
     folder = Path(spec.report.dir)
