@@ -244,6 +244,8 @@ def test_every_sweep_spec_equals_its_yaml_and_holds_no_default_of_its_own(option
             assert [p.name for p in spec.params] == list(value)
         elif key == "train_overrides":
             assert built[key] == tuple(value)
+        elif key == "chain":
+            assert built[key] == tuple((link, tuple(o)) for link, o in value.items())
         elif key == "report" and value is not None:
             assert built[key] == {**value, "metrics": tuple(value["metrics"])}
         else:
