@@ -153,6 +153,7 @@ stages:
     deps:
       - src/claims.py
       - src/defonet/sweeps/claims.py
+      - src/defonet/evaluation/results.py
       - reports/ablation_condition_layer.json
       - reports/ablation_beta.json
       - reports/seeds_bridge.json

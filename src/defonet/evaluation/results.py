@@ -161,13 +161,16 @@ def results_markdown(digest: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def replace_block(text: str, block: str, where: str = "README.md") -> str:
-    """`text` with everything between the results markers replaced by `block`."""
-    start, end = text.find(START_MARKER), text.find(END_MARKER)
+def replace_block(text: str, block: str, where: str = "README.md", markers: tuple[str, str] = (
+        START_MARKER, END_MARKER), name: str = "results") -> str:
+    """`text` with everything between the `markers` (the results block's by default) replaced
+    by `block`."""
+    start_marker, end_marker = markers
+    start, end = text.find(start_marker), text.find(end_marker)
     if start < 0 or end < start:
-        raise DataError(f"{where} has no results block: put the lines {START_MARKER} and "
-                        f"{END_MARKER} where the table goes")
-    head = text[:start + len(START_MARKER)]
+        raise DataError(f"{where} has no {name} block: put the lines {start_marker} and "
+                        f"{end_marker} where the table goes")
+    head = text[:start + len(start_marker)]
     return f"{head}\n{block}{text[end:]}"
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from defonet import outputs
 from defonet.errors import DataError
+from defonet.evaluation.results import replace_block
 
 #: The lines that fence the generated claims table in README.md.
 START_MARKER = "<!-- claims:start: written by `python src/claims.py` from reports/claims.json -->"
@@ -170,14 +171,6 @@ def claims_markdown(digest: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def replace_claims_block(text: str, block: str, where: str) -> str:
-    start, end = text.find(START_MARKER), text.find(END_MARKER)
-    if start < 0 or end < start:
-        raise DataError(f"{where} has no claims block: put the lines {START_MARKER} and "
-                        f"{END_MARKER} where the table goes")
-    return f"{text[:start + len(START_MARKER)]}\n{block}{text[end:]}"
-
-
 def write_claims(reports_dir: str | Path, json_path: str | Path,
                  readme: str | Path | None = None) -> dict:
     """Write the digest and, given a README, its claims block (atomic writes; a README
@@ -188,8 +181,8 @@ def write_claims(reports_dir: str | Path, json_path: str | Path,
         readme = Path(readme)
         if not readme.is_file():
             raise DataError(f"README to update not found: {readme}")
-        text = replace_claims_block(readme.read_text(encoding="utf-8"), claims_markdown(digest),
-                                    str(readme))
+        text = replace_block(readme.read_text(encoding="utf-8"), claims_markdown(digest),
+                             str(readme), (START_MARKER, END_MARKER), "claims")
     outputs.write_text_atomic(json_path, json.dumps(digest, indent=1, ensure_ascii=False) + "\n")
     if text is not None:
         outputs.write_text_atomic(readme, text)
