@@ -159,7 +159,8 @@ def test_digest_sets_the_paper_beside_each_method_and_names_the_cpu():
     loaded = next(r for r in routes if "5 kg" in r["measure"])
     assert "(FEM: hard floor)" in loaded["measure"]
     assert (loaded["gan"], loaded["autoencoder"]) == ("hard_floor", "foam")
-    assert _row(digest, "obstacle verdicts")["autoencoder"] == "3/4"
+    # cells right, then draws right (one draw a cell here: the same count)
+    assert _row(digest, "obstacle verdicts")["autoencoder"] == "3/4; 3/4 draws"
     unseen = {r["measure"][-5:]: r for r in digest["rows"] if "unseen" in r["measure"]}
     assert unseen["0.9 m"]["paper"] == 1 and unseen["1.2 m"]["paper"] == 2
     assert unseen["0.9 m"]["gan"] == pytest.approx(0.2) and unseen["1.2 m"][

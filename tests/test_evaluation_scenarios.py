@@ -24,37 +24,67 @@ def fem_deflection_m(material, payload_kg, position_m):
     return 0.011 * stiffness * weight * math.sin(math.pi * position_m / 0.6)
 
 
-def bridge_rows(rng):
-    """Two repeats per Table-I cell; the GAN errs by random amounts, the still baseline by all."""
+def bridge_rows(rng, draws=5):
+    """`draws` draws per Table-I cell, the load jittered within ±1 cm of its mark as the
+    simulator draws them; the GAN errs by random amounts, the still baseline by all."""
     rows, errors = [], {}
     for material in ("plywood", "aluminium"):
         for payload in (0.0, 5.0):
             for position in (0.1, 0.2, 0.3):
-                cell_errors = rng.normal(0, 0.003, size=2)
+                cell_errors = rng.normal(0, 0.003, size=draws)
                 errors[(material, payload, position)] = cell_errors
-                for repeat, error in enumerate(cell_errors):
-                    fem = fem_deflection_m(material, payload, position)
-                    # Positions and payloads jitter a little, as sampled scenes do.
-                    fields = {"material": material, "payload_kg": payload + 0.01 * repeat,
-                              "load_position_m": position + 0.004 * repeat}
+                for draw, error in enumerate(cell_errors):
+                    at_m = position + rng.uniform(-0.01, 0.01)
+                    fem = fem_deflection_m(material, payload, at_m)
+                    fields = {"material": material, "payload_kg": payload, "load_position_m": at_m,
+                              "case_position_m": position, "case_draw": draw,
+                              "robot_case": True}
                     rows.append(row("gan", fem + error, fem, **fields))
                     rows.append(row("no_deformation", 0.0, fem, **fields))
+    # a random-load test sample that happens to stand at a paper case is not one of its draws
+    rows.append(row("gan", 1.0, 0.01, material="plywood", payload_kg=0.0,
+                    load_position_m=0.1, robot_case=False))
     return rows, errors
 
 
-def test_table_i_rmse_per_cell_and_the_paper_numbers(rng):
+def test_table_i_rmse_over_five_draws_a_cell_and_the_paper_numbers(rng):
     rows, errors = bridge_rows(rng)
     table = scenarios.bridge_table(rows)
     assert len(table["cells"]) == 12
     for (material, payload, position), cell_errors in errors.items():
         cell = table["cells"][f"{material}_payload{payload:g}kg_at{round(position * 100)}cm"]
-        assert cell["n"] == 2
+        assert cell["n"] == 5
+        # the RMSE of the hand-made errors, not their mean or the last one
         expected_cm = 100 * np.sqrt(np.mean(cell_errors**2))
         assert cell["rmse_cm"]["gan"] == pytest.approx(expected_cm)
+        truths = [r["fem_max_m"] for r in rows if r["method"] == "no_deformation"
+                  and r["material"] == material and r["payload_kg"] == payload
+                  and r["case_position_m"] == position]
         assert cell["rmse_cm"]["no_deformation"] == pytest.approx(
-            100 * fem_deflection_m(material, payload, position), rel=1e-6)
+            100 * np.sqrt(np.mean(np.square(truths))), rel=1e-9)
         assert cell["paper_rmse_cm"] == scenarios.PAPER_TABLE_I_CM[(material, payload)][position]
+        assert cell["agreement"]["gan"]["n"] == 5
     assert table["cells"]["plywood_payload5kg_at30cm"]["paper_rmse_cm"] == 9.0
+    assert all(v["draws"] == 5 and v["n"] == 15 for v in table["verdicts"].values())
+
+
+def test_a_case_is_right_only_when_every_draw_is_judged_as_the_fem_judges_it():
+    rows = []
+    # plywood, 5 kg at 30 cm sags past the 1.5 cm clearance; draw 3 of the GAN calls it safe
+    for draw in range(5):
+        for position in (0.1, 0.2, 0.3):
+            fem = 0.02 * math.sin(math.pi * position / 0.6)
+            predicted = 0.014 * math.sin(math.pi * position / 0.6) if draw == 3 else fem
+            rows.append(row("gan", predicted, fem, material="plywood", payload_kg=5.0,
+                            load_position_m=position, case_position_m=position,
+                            case_draw=draw, robot_case=True))
+    table = scenarios.bridge_table(rows, clearance_m=0.015)
+    verdict = table["verdicts"]["plywood_payload5kg"]
+    assert verdict["agreement"]["gan"] == {"agree": 4, "n": 5}
+    assert verdict["correct"]["gan"] is False and verdict["fem_safe"] is False
+    assert table["cells"]["plywood_payload5kg_at30cm"]["agreement"]["gan"] == {"agree": 4, "n": 5}
+    assert table["cells"]["plywood_payload5kg_at10cm"]["agreement"]["gan"] == {"agree": 5, "n": 5}
+    assert table["verdicts_correct"]["gan"] == {"correct": 0, "cases": 1}
 
 
 def test_safety_verdict_per_case_against_the_fem():
@@ -86,19 +116,37 @@ def test_samples_off_the_paper_grid_are_left_out_of_table_i():
     assert all(cell["n"] == 0 for cell in table["cells"].values())
 
 
+def test_rows_of_a_dataset_that_marks_no_robot_case_are_placed_by_their_load_position():
+    """Scoring gives every row `robot_case` (False where the dataset marks none): then a row
+    at a paper case is that case's sample."""
+    rows = [row("gan", 0.011, 0.010, material="plywood", payload_kg=0.0, load_position_m=0.1,
+                robot_case=False)]
+    cell = scenarios.bridge_table(rows)["cells"]["plywood_payload0kg_at10cm"]
+    assert cell["n"] == 1 and cell["rmse_cm"]["gan"] == pytest.approx(0.1)
+
+
 def test_foam_sink_verdicts_and_route_follow_the_clearance():
     rows = []
     sinks = {("castor", 0.0): 0.008, ("side", 0.0): 0.005,
              ("castor", 5.0): 0.021, ("side", 5.0): 0.012}
     for (wheel, payload), sink in sinks.items():
-        for error in (-0.001, 0.001):
-            fields = {"scene": "foam", "wheel": wheel, "payload_kg": payload}
-            rows.append(row("gan", sink + error, sink, **fields))
+        for draw, error in enumerate((-0.001, 0.001, -0.001, 0.001, 0.0)):
+            fields = {"scene": "foam", "wheel": wheel, "payload_kg": payload,
+                      "case_draw": draw, "robot_case": True}
+            # draw 4 of the loaded side wheel: the GAN sinks it past the clearance
+            predicted = 0.016 if (wheel, payload, draw) == ("side", 5.0, 4) else sink + error
+            rows.append(row("gan", predicted, sink, **fields))
             rows.append(row("no_deformation", 0.0, sink, **fields))
     table = scenarios.foam_table(rows, clearance_m=0.015)
     castor_loaded = table["cells"]["castor_payload5kg"]
+    assert castor_loaded["n"] == 5
     assert castor_loaded["fem_sink_m"] == pytest.approx(0.021)
-    assert castor_loaded["rmse_cm"]["gan"] == pytest.approx(0.1)
+    assert castor_loaded["rmse_cm"]["gan"] == pytest.approx(100 * np.sqrt(4 * 0.001**2 / 5))
+    assert castor_loaded["agreement"]["gan"] == {"agree": 5, "n": 5}
+    assert table["cells"]["side_payload5kg"]["agreement"]["gan"] == {"agree": 4, "n": 5}
+    # the loaded route is the FEM's in every draw (the castor decides it); unloaded too
+    assert table["routes"]["payload5kg"]["agreement"]["gan"] == {"agree": 5, "n": 5}
+    assert table["routes"]["payload0kg"]["agreement"]["no_deformation"] == {"agree": 5, "n": 5}
     assert castor_loaded["fem_obstacle"] and castor_loaded["predicted_obstacle"]["gan"]
     assert not table["cells"]["side_payload5kg"]["fem_obstacle"]
     assert table["routes"]["payload5kg"]["fem"] == "hard_floor"

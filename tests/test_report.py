@@ -86,8 +86,11 @@ def test_summary_puts_our_tables_beside_the_paper_numbers(eval_root, tmp_path):
     gan, still = ([c.strip() for c in lines[start + k].split("|")[1:-1]] for k in (1, 2))
     fem_cm = 100 * 0.004 * (1 + 5 / 6.3) * 3
     assert gan[1] == "gan" and still[1] == "no_deformation"
-    assert [float(c) for c in gan[2:]] == pytest.approx([0.1 * fem_cm] * 3, abs=0.006)  # 10 % off
-    assert [float(c) for c in still[2:]] == pytest.approx([fem_cm] * 3, abs=0.006)  # no sag
+    # A method's cell: its RMSE, then how many draws its clearance verdict got right.
+    rmse, agree = zip(*(c.split() for c in gan[2:] + still[2:]))
+    assert [float(r) for r in rmse[:3]] == pytest.approx([0.1 * fem_cm] * 3, abs=0.006)  # 10 % off
+    assert [float(r) for r in rmse[3:]] == pytest.approx([fem_cm] * 3, abs=0.006)  # no sag
+    assert all(a in ("(0/1)", "(1/1)") for a in agree)
     # Generalisation: paper 1 voxel / 2.2 cm at 0.9 m and 2 voxels / 4.4 cm at 1.2 m.
     assert "| 1 / 2.2 |" in line_with(text, "| 0.90 m")
     assert "| 2 / 4.4 |" in line_with(text, "| 1.20 m")

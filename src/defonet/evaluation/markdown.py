@@ -92,7 +92,10 @@ def _paper_order(item) -> tuple[int, str]:
 def table_i_markdown(table: dict, methods: list[str]) -> list[str]:
     """Table I as in the paper (rows material x payload, columns 10/20/30 cm): paper, then ours."""
     positions = sorted({c["position_m"] for c in table["cells"].values()})
-    lines = ["RMSE (cm) of the predicted max deformation vs the FEM, per load position:", "",
+    lines = ["RMSE (cm) of the predicted max deformation vs the FEM, per load position, over "
+             "the cell's n draws (load within the dataset's jitter of the position, own depth "
+             "noise); in brackets, the draws whose verdict (safe below the clearance) matches "
+             "the FEM's:", "",
              "| case | method | " + " | ".join(f"{round(p * 100)} cm" for p in positions) + " |",
              "|" + "---|" * (2 + len(positions))]
     cases: dict[tuple, dict] = {}
@@ -106,9 +109,12 @@ def table_i_markdown(table: dict, methods: list[str]) -> list[str]:
             _fmt(by_position.get(p, {}).get("paper_rmse_cm"), 1) for p in positions) + " |")
         for method in methods:
             lines.append(f"| | {method} | " + " | ".join(
-                _fmt(by_position.get(p, {}).get("rmse_cm", {}).get(method)) for p in positions)
-                + " |")
-    lines += ["", f"Safety verdicts (safe if max deflection < {table['clearance_m']} m):", "",
+                _fmt(by_position.get(p, {}).get("rmse_cm", {}).get(method))
+                + _agreement(by_position.get(p, {}).get("agreement", {}).get(method))
+                for p in positions) + " |")
+    lines += ["", f"Safety verdicts (safe if max deflection < {table['clearance_m']} m; worst over "
+              "the positions and draws, in brackets the draws judged as the FEM judges them; a "
+              "case is right when every draw is):", "",
               "| case | paper | FEM worst (cm) | FEM | " + " | ".join(
                   f"{m} (cm / verdict)" for m in methods) + " |",
               "|" + "---|" * (4 + len(methods))]
@@ -118,6 +124,7 @@ def table_i_markdown(table: dict, methods: list[str]) -> list[str]:
                  f"{'payload' if verdict['payload_kg'] else 'no payload'}")
         cells = [f"{_fmt(scale(verdict['predicted_worst_m'].get(m), 100))} / "
                  f"{_safe_word(verdict['predicted_safe'].get(m))}"
+                 f"{_agreement(verdict.get('agreement', {}).get(m))}"
                  f"{'' if verdict['correct'].get(m) in (None, True) else ' ✗'}" for m in methods]
         lines.append(f"| {label} | {_safe_word(verdict['paper_safe'])} | "
                      f"{_fmt(scale(verdict['fem_worst_m'], 100))} | "
@@ -128,8 +135,16 @@ def table_i_markdown(table: dict, methods: list[str]) -> list[str]:
     return lines
 
 
+def _agreement(entry: dict | None) -> str:
+    """' (4/5)': the draws whose verdict matches the FEM's; '' where none were judged."""
+    return f" ({entry['agree']}/{entry['n']})" if entry and entry.get("n") else ""
+
+
 def foam_markdown(table: dict, methods: list[str]) -> list[str]:
-    lines = [f"Sink per wheel and payload (cm; obstacle if sink ≥ {table['clearance_m']} m):", "",
+    lines = [f"Sink per wheel and payload (cm; obstacle if sink ≥ {table['clearance_m']} m), "
+             "mean and RMSE over the cell's n draws (wheel within the dataset's jitter of the "
+             "board's centre, own depth noise); in brackets, the draws whose obstacle verdict "
+             "matches the FEM's:", "",
              "| wheel | payload (kg) | n | FEM sink | " + " | ".join(
                  f"{m} sink / RMSE" for m in methods) + " | FEM obstacle | " + " | ".join(
                  f"{m} obstacle" for m in methods) + " |",
@@ -141,12 +156,15 @@ def foam_markdown(table: dict, methods: list[str]) -> list[str]:
                 f"{_fmt(scale(cell['predicted_sink_m'].get(m), 100))} / "
                 f"{_fmt(cell['rmse_cm'].get(m))}" for m in methods)
             + f" | {_fmt(cell['fem_obstacle'])} | "
-            + " | ".join(_fmt(cell['predicted_obstacle'].get(m)) for m in methods) + " |")
+            + " | ".join(_fmt(cell['predicted_obstacle'].get(m))
+                         + _agreement(cell.get("agreement", {}).get(m)) for m in methods) + " |")
     lines += ["", "| payload | paper route | FEM route | " + " | ".join(methods) + " |",
               "|" + "---|" * (3 + len(methods))]
     for name, route in table["routes"].items():
         lines.append(f"| {name} | {_fmt(route.get('paper'))} | {route['fem']} | "
-                     + " | ".join(_fmt(route.get(m)) for m in methods) + " |")
+                     + " | ".join(_fmt(route.get(m))
+                                  + _agreement(route.get("agreement", {}).get(m))
+                                  for m in methods) + " |")
     return lines
 
 

@@ -50,11 +50,21 @@ def _bridge_rows(table: dict) -> list[dict]:
     if verdicts:
         paper_right = sum(v.get("paper_safe") == v.get("fem_safe") for v in verdicts
                           if v.get("paper_safe") is not None and v.get("fem_safe") is not None)
-        rows.append(_row("bridge (§IV-A)", "safety verdicts matching the FEM, paper cases", 0,
+        rows.append(_row("bridge (§IV-A)", "safety verdicts matching the FEM, paper cases "
+                         "(every draw right; draws right)", 0,
                          f"{paper_right}/{len(verdicts)}",
-                         *(f"{correct[m]['correct']}/{correct[m]['cases']}" if m in correct
-                           else None for m in ("gan", "autoencoder"))))
+                         *(f"{correct[m]['correct']}/{correct[m]['cases']}"
+                           + _draws_right([v.get("agreement", {}).get(m) for v in verdicts])
+                           if m in correct else None for m in ("gan", "autoencoder"))))
     return rows
+
+
+def _draws_right(agreements: list) -> str:
+    """'; 19/20 draws' summed over cases or cells; '' for tables without draws."""
+    judged = [a for a in agreements if a and a.get("n")]
+    if not judged:
+        return ""
+    return (f"; {sum(a['agree'] for a in judged)}/{sum(a['n'] for a in judged)} draws")
 
 
 def _foam_rows(table: dict) -> list[dict]:
@@ -64,9 +74,11 @@ def _foam_rows(table: dict) -> list[dict]:
         def right(method):
             judged = [c for c in cells if c["predicted_obstacle"].get(method) is not None]
             return (f"{sum(c['predicted_obstacle'][method] == c['fem_obstacle'] for c in judged)}"
-                    f"/{len(judged)}") if judged else None
-        rows.append(_row("foam (§IV-B)", "obstacle verdicts matching the FEM, wheel × payload",
-                         0, None, right("gan"), right("autoencoder")))
+                    f"/{len(judged)}"
+                    + _draws_right([c.get("agreement", {}).get(method) for c in judged])
+                    ) if judged else None
+        rows.append(_row("foam (§IV-B)", "obstacle verdicts matching the FEM, wheel × payload "
+                         "(mean sink; draws right)", 0, None, right("gan"), right("autoencoder")))
     for name, route in table.get("routes", {}).items():
         payload = name.removeprefix("payload").replace("kg", " kg")  # payload5kg → 5 kg
         fem = str(route["fem"]).replace("_", " ")

@@ -87,14 +87,20 @@ def bridge_table(rows: list[dict], materials: Sequence[str] = ("plywood", "alumi
                  clearance_m: float = CLEARANCE_M) -> dict:
     """Table I (RMSE cm per material x payload x load position) and the safety verdicts.
 
-    Only samples at the paper's cases count (payload within 50 g, position within 5 mm): the
-    simulator puts exactly those in the test split; random-load test samples stay out.
+    Only the paper's cases count: the rows marked `robot_case` where any is (random-load test
+    samples stay out), placed by their case's nominal position (`case_position_m`; the load
+    itself stands within the dataset's jitter of it), else by the load position within 5 mm.
+    A cell is an RMSE over its draws, with how many draws' verdicts match the FEM's.
     """
     methods = methods_of(rows)
+    if any(row.get("robot_case") for row in rows):
+        rows = [row for row in rows if row.get("robot_case")]
     binned: dict[tuple[str, float, float], list[dict]] = {}
     for row in rows:
         payload = nearest(row.get("payload_kg"), payloads_kg, payload_tolerance_kg)
-        position = nearest(row.get("load_position_m"), positions_m, position_tolerance_m)
+        nominal = row.get("case_position_m")
+        position = nearest(row.get("load_position_m") if nominal is None else nominal,
+                           positions_m, position_tolerance_m)
         if row.get("material") in materials and payload is not None and position is not None:
             binned.setdefault((row["material"], payload, position), []).append(row)
     cells, verdicts = {}, {}
@@ -105,7 +111,7 @@ def bridge_table(rows: list[dict], materials: Sequence[str] = ("plywood", "alumi
                 cell_rows = binned.get((material, float(payload), float(position)), [])
                 case_rows += cell_rows
                 cells[_key(material, payload, position)] = _table_cell(
-                    cell_rows, methods, material, payload, position)
+                    cell_rows, methods, material, payload, position, clearance_m)
             verdicts[_key(material, payload)] = _verdict(case_rows, methods, material, payload,
                                                          clearance_m)
     return {"cells": cells, "verdicts": verdicts,
@@ -113,36 +119,72 @@ def bridge_table(rows: list[dict], materials: Sequence[str] = ("plywood", "alumi
             "clearance_m": clearance_m}
 
 
-def _table_cell(rows, methods, material, payload, position) -> dict:
+def verdict_agreement(rows: list[dict], clearance_m: float = CLEARANCE_M) -> dict:
+    """{agree, n}: how many rows' predicted verdict (safe below the clearance) is the FEM's."""
+    mine = _finite(rows)
+    agree = sum(is_safe(r["predicted_max_m"], clearance_m) == is_safe(r["fem_max_m"], clearance_m)
+                for r in mine)
+    return {"agree": int(agree), "n": len(mine)}
+
+
+def _table_cell(rows, methods, material, payload, position, clearance_m) -> dict:
     paper = PAPER_TABLE_I_CM.get((material, float(payload)), {}).get(float(position), math.nan)
     per_method = [r for r in rows if r["method"] == methods[0]] if methods else []
     return {
         "material": material, "payload_kg": float(payload), "position_m": float(position),
         "n": len(per_method),
         "rmse_cm": {m: _rmse_cm([r for r in rows if r["method"] == m]) for m in methods},
+        "agreement": {m: verdict_agreement([r for r in rows if r["method"] == m], clearance_m)
+                      for m in methods},
         "paper_rmse_cm": paper,
     }
 
 
+def _by_draw(rows: list[dict]) -> dict:
+    """Rows grouped by their case draw (`case_draw`; data without draws is one draw)."""
+    draws: dict = {}
+    for row in rows:
+        draws.setdefault(row.get("case_draw"), []).append(row)
+    return draws
+
+
+def _worst_m(rows: list[dict], key: str) -> float:
+    values = [r[key] for r in rows if np.isfinite(r[key])]
+    return max(values) if values else math.nan
+
+
+def _draw_agreement(rows: list[dict], clearance_m: float) -> dict:
+    """{agree, n} over the rows' draws: a draw's verdict comes from its worst predicted
+    deflection, the FEM's from its worst FEM deflection."""
+    draws = _by_draw(rows)
+    agree = sum(is_safe(_worst_m(d, "predicted_max_m"), clearance_m)
+                == is_safe(_worst_m(d, "fem_max_m"), clearance_m) for d in draws.values())
+    return {"agree": int(agree), "n": len(draws)}
+
+
 def _verdict(rows, methods, material, payload, clearance_m) -> dict:
-    """A case is unsafe if any of its load positions deflects beyond the clearance."""
+    """A case is unsafe if any of its load positions deflects beyond the clearance. Each draw
+    of the case gets its own verdict; the case is judged right when every draw's matches the
+    FEM's for that draw. The worst figures are over all draws."""
     out = {"material": material, "payload_kg": float(payload), "paper_safe": PAPER_SAFE.get(
         (material, float(payload)))}
     reference = [r for r in rows if r["method"] == methods[0]] if methods else []
-    fem = [r["fem_max_m"] for r in reference if np.isfinite(r["fem_max_m"])]
     out["n"] = len(reference)
-    out["fem_worst_m"] = max(fem) if fem else math.nan
-    out["fem_safe"] = is_safe(out["fem_worst_m"], clearance_m) if fem else None
+    out["draws"] = len(_by_draw(reference))
+    out["fem_worst_m"] = _worst_m(reference, "fem_max_m")
+    out["fem_safe"] = (is_safe(out["fem_worst_m"], clearance_m)
+                       if np.isfinite(out["fem_worst_m"]) else None)
     out["predicted_worst_m"], out["predicted_safe"], out["correct"] = {}, {}, {}
+    out["agreement"] = {}
     for method in methods:
-        values = [r["predicted_max_m"] for r in rows
-                  if r["method"] == method and np.isfinite(r["predicted_max_m"])]
-        worst = max(values) if values else math.nan
-        safe = is_safe(worst, clearance_m) if values else None
+        mine = _finite([r for r in rows if r["method"] == method])
+        agreement = _draw_agreement(mine, clearance_m)
+        worst = _worst_m(mine, "predicted_max_m")
         out["predicted_worst_m"][method] = worst
-        out["predicted_safe"][method] = safe
-        out["correct"][method] = None if safe is None or out["fem_safe"] is None else (
-            safe == out["fem_safe"])
+        out["predicted_safe"][method] = is_safe(worst, clearance_m) if mine else None
+        out["agreement"][method] = agreement
+        out["correct"][method] = (None if not mine or out["fem_safe"] is None
+                                  else agreement["agree"] == agreement["n"])
     return out
 
 
@@ -174,31 +216,41 @@ def foam_table(rows: list[dict], payloads_kg: Sequence[float] = (0.0, 5.0),
         fem_sink = float(np.mean([r["fem_max_m"] for r in reference]))
         cell = {"wheel": wheel, "payload_kg": payload, "n": len(reference),
                 "fem_sink_m": fem_sink, "fem_obstacle": not is_safe(fem_sink, clearance_m),
-                "predicted_sink_m": {}, "rmse_cm": {}, "predicted_obstacle": {}}
+                "predicted_sink_m": {}, "rmse_cm": {}, "predicted_obstacle": {},
+                "agreement": {}}
         for method in methods:
             mine = _finite([r for r in group if r["method"] == method])
             sink = float(np.mean([r["predicted_max_m"] for r in mine])) if mine else math.nan
             cell["predicted_sink_m"][method] = sink
             cell["rmse_cm"][method] = _rmse_cm(mine)
             cell["predicted_obstacle"][method] = None if not mine else not is_safe(sink, clearance_m)
+            cell["agreement"][method] = verdict_agreement(mine, clearance_m)
         cells[f"{wheel}_payload{payload:g}kg"] = cell
-    return {"cells": cells, "routes": _routes(cells, methods, payloads_kg),
+    return {"cells": cells, "routes": _routes(cells, rows, methods, payloads_kg,
+                                              payload_tolerance_kg, clearance_m),
             "clearance_m": clearance_m}
 
 
-def _routes(cells: dict, methods: list[str], payloads_kg: Sequence[float]) -> dict:
-    """Foam is an obstacle for a payload if any wheel sinks beyond the clearance."""
+def _routes(cells: dict, rows: list[dict], methods: list[str], payloads_kg: Sequence[float],
+            payload_tolerance_kg: float, clearance_m: float) -> dict:
+    """Foam is an obstacle for a payload if any wheel sinks beyond the clearance (the route
+    from the cells' mean sinks), and per draw of the cases: how many draws' routes match the
+    FEM's for that draw."""
     routes = {}
     for payload in payloads_kg:
         mine = [c for c in cells.values() if c["payload_kg"] == float(payload)]
         if not mine:
             continue
         entry = {"fem": "hard_floor" if any(c["fem_obstacle"] for c in mine) else "foam",
-                 "paper": PAPER_FOAM_ROUTE.get(float(payload))}
+                 "paper": PAPER_FOAM_ROUTE.get(float(payload)), "agreement": {}}
+        at_payload = [r for r in rows if r.get("wheel") and nearest(
+            r.get("payload_kg"), payloads_kg, payload_tolerance_kg) == float(payload)]
         for method in methods:
             flags = [c["predicted_obstacle"][method] for c in mine]
             entry[method] = None if any(f is None for f in flags) else (
                 "hard_floor" if any(flags) else "foam")
+            entry["agreement"][method] = _draw_agreement(
+                _finite([r for r in at_payload if r["method"] == method]), clearance_m)
         routes[f"payload{payload:g}kg"] = entry
     return routes
 

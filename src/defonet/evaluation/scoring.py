@@ -67,6 +67,9 @@ def _sample_fields(entry: dict, pitch_m: float) -> dict:
         "length_m": meta.get("length_m"),
         "wheel": meta.get("wheel", condition.get("wheel")),
         "robot_case": bool(meta.get("robot_case", False)),
+        # a paper case's draw (load position jitter, depth noise) and its nominal position
+        "case_draw": meta.get("case_draw"),
+        "case_position_m": meta.get("case_position_m"),
         "pitch_m": pitch_m,
         # planks: the plank in physical units and the held-out bands it lies in
         "youngs_modulus_pa": meta.get("youngs_modulus_pa", condition.get("youngs_modulus_pa")),
