@@ -129,7 +129,7 @@ def test_the_public_foam_scene_is_the_one_the_foam_dataset_simulates():
 
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "conf" / "dataset"
                           / "foam.yaml").read_text())
-    paths = plan_foam_paths(cfg, 8, np.random.default_rng(0))
+    paths = plan_foam_paths(cfg, 24, np.random.default_rng(0))
     scenes = [spec.scene for path in paths for spec in path]
     assert scenes and all(type(s) is physics.WheelOnFoamScene for s in scenes)
     assert {s.physics_model for s in scenes} == {"hyperelastic"}

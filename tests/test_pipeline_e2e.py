@@ -24,12 +24,13 @@ BIN = Path(sys.executable).parent
 # 16³ versions of the three scenario grids: same origin, 4× the pitch, so the bodies still fit
 # (foam: the same 14.4 cm cube around the contact, and a coarse FEM mesh).
 TINY_DATASETS = {
-    "bridge": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
+    # one draw of each paper case (the pipeline's five would outnumber the tiny datasets)
+    "bridge": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04 dataset.cases.draws=1",
     "foam": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.009 "
             "dataset.grid.origin_m=[-0.0675,-0.0675,-0.1233] dataset.fem.fine_step_m=0.008 "
-            "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=2",
+            "dataset.fem.coarse_step_m=0.03 dataset.load.forces_per_path=2 dataset.cases.draws=1",
     "generalisation": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.088",
-    "planks": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04",
+    "planks": "dataset.grid.resolution=16 dataset.grid.pitch_m=0.04 dataset.cases.draws=1",
 }
 TINY_SAMPLES = {"bridge": 16, "foam": 12, "generalisation": 14, "planks": 22}
 # At 16³ the slim critic's four stride-2 layers need the full grid (no 32³-style pooling).

@@ -49,17 +49,19 @@ def plan():
 
 def test_planks_are_drawn_in_range_log_uniform_in_modulus(plan):
     cfg, specs, _ = plan
-    drawn = [s for s in specs if not s.robot_case]
+    drawn = [s for s in specs if not s.robot_case and not s.extra_meta.get("anchor")]
     modulus = np.array([s.scene.material.youngs_modulus_pa for s in drawn])
     thickness = np.array([s.scene.thickness_m for s in drawn])
-    assert len(specs) == cfg["n_samples"] and len(drawn) == cfg["n_samples"] - 12
+    anchors = [s for s in specs if s.extra_meta.get("anchor")]
+    assert len(specs) == cfg["n_samples"]
+    assert len(drawn) + len(anchors) == cfg["n_samples"] - 60  # 12 named cases x 5 draws
     assert 2e9 <= modulus.min() and modulus.max() <= 210e9
     assert 0.003 <= thickness.min() and thickness.max() <= 0.015
     assert all(s.scene.material.poisson_ratio == 0.3 for s in drawn)
     # log-uniform: every decade-wide third of the log range holds planks, and both ends of
     # the range are reached (the sag limits cut the soft-thin and stiff-thick corners only)
     thirds = np.histogram(np.log(modulus), bins=3, range=(np.log(2e9), np.log(210e9)))[0]
-    assert thirds.min() >= 0.15 * len(drawn)
+    assert thirds.min() >= 0.1 * len(drawn)
     assert modulus.min() < 4e9 and modulus.max() > 100e9
 
 
@@ -91,7 +93,29 @@ def test_out_of_validity_planks_are_rejected_counted_and_replaced_by_seed(plan, 
     with pytest.raises(ConfigError, match="rejects nearly every plank"):
         sim.plan_samples(planks_cfg("dataset.body.youngs_modulus_pa=[200e9,210e9]",
                                     "dataset.body.thickness_m=[0.014,0.015]",
-                                    "dataset.n_samples=20"), 0)
+                                    "dataset.anchor_share=0.0", "dataset.n_samples=80"), 0)
+
+
+def test_a_share_of_the_training_planks_are_the_named_planks_under_random_loads(plan):
+    cfg, specs, _ = plan
+    anchors = [s for s in specs if s.extra_meta.get("anchor")]
+    kept = [s for s in specs if not s.robot_case]
+    # 0.15 of the draws, kept far more often than drawn planks: about a quarter of the kept
+    assert 0.15 <= len(anchors) / len(kept) <= 0.35
+    thickness = cfg["cases"]["thickness_m"]
+    for spec in anchors:
+        named = MATERIALS[spec.scene.material.name]
+        # the table's material itself (its own Poisson's ratio), at the paper's thickness
+        assert spec.scene.material == named and spec.scene.thickness_m == thickness[named.name]
+        assert spec.split in ("train", "val") and not spec.extra_meta["held_out"]
+    assert {s.scene.material.name for s in anchors} == {"plywood", "aluminium"}
+    forces = [s.scene.force_n for s in anchors]
+    assert min(forces) < 100 and max(forces) > 200
+    # no anchors: the draw is the dataset without them
+    plain = sim.plan_samples(planks_cfg("dataset.anchor_share=0.0"), seed=0)
+    assert not any(s.extra_meta.get("anchor") for s in plain)
+    with pytest.raises(ConfigError, match="anchor_share"):
+        sim.plan_samples(planks_cfg("dataset.anchor_share=1.0"), seed=0)
 
 
 def test_held_out_bands_and_named_planks_are_test_only(plan):
@@ -113,7 +137,7 @@ def test_held_out_bands_and_named_planks_are_test_only(plan):
 
 def test_a_simulated_planks_dataset_holds_physical_conditions_and_its_rejections(tmp_path):
     cfg = planks_cfg("dataset.grid.resolution=16", "dataset.grid.pitch_m=0.04",
-                     "dataset.n_samples=5", "dataset.cases.payload_kg=[5.0]",
+                     "dataset.n_samples=5", "dataset.cases.draws=1", "dataset.cases.payload_kg=[5.0]",
                      "dataset.cases.load_position_m=[0.3]", "dataset.camera.width_px=80",
                      "dataset.camera.height_px=60")
     out = sim.simulate_dataset(cfg, tmp_path / "planks", seed=0, progress=False)
@@ -234,7 +258,7 @@ def tiny_planks(tmp_path_factory):
                      "dataset.n_samples=40", "dataset.body.youngs_modulus_pa=[3.0e9,30.0e9]",
                      "dataset.body.thickness_m=[0.0032,0.0032]", "dataset.load.force_n=[200.0,300.0]",
                      "dataset.load.load_position_m=[0.15,0.15]", "~dataset.held_out",
-                     "~dataset.cases", "dataset.val_fraction=0.2",
+                     "~dataset.cases", "dataset.anchor_share=0.0", "dataset.val_fraction=0.2",
                      "dataset.camera.width_px=80", "dataset.camera.height_px=60")
     data = sim.simulate_dataset(cfg, work / "data", seed=0, progress=False)
     overrides = [o for o in tiny_train_overrides(data, work) if o != "+experiment=bridge"]

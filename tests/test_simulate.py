@@ -98,15 +98,29 @@ def test_corrupt_shard_is_detected(tiny_dataset, tmp_path):
         open_dataset(copy)
 
 
-def test_bridge_plan_puts_table_one_cases_in_test_split():
+def test_bridge_plan_puts_five_draws_of_each_table_one_case_in_test_split():
     specs = sim.plan_samples(dataset_cfg("bridge"), seed=0)
-    assert len(specs) == 200
-    cases = {(s.scene.material.name, round(s.payload_kg, 6), s.scene.load_position_m)
-             for s in specs if s.robot_case}
+    assert len(specs) == 248
+    draws = collections.defaultdict(list)
+    for s in specs:
+        if s.robot_case:
+            draws[(s.scene.material.name, round(s.payload_kg, 6),
+                   s.extra_meta["case_position_m"])].append(s)
     expected = {(m, p, x) for m in ("plywood", "aluminium") for p in (0.0, 5.0)
                 for x in (0.1, 0.2, 0.3)}
-    assert cases == expected
+    assert set(draws) == expected
+    for (_, _, nominal), cell in draws.items():
+        # five draws a cell: the load within ±1 cm of its mark, each with its own depth noise
+        assert sorted(s.extra_meta["case_draw"] for s in cell) == [0, 1, 2, 3, 4]
+        offsets = [s.scene.load_position_m - nominal for s in cell]
+        assert max(abs(o) for o in offsets) <= 0.01 and np.ptp(offsets) > 0.002
+        assert len({s.noise_seed for s in cell}) == 5
     assert all(s.split == "test" for s in specs if s.robot_case)
+    # one draw without jitter is the paper's case exactly, as a dataset without draws gives
+    single = sim.plan_samples(dataset_cfg("bridge", "dataset.cases.draws=1",
+                                          "dataset.cases.position_jitter_m=0.0"), seed=0)
+    assert sorted(s.scene.load_position_m for s in single if s.robot_case) == sorted(
+        x for _, _, x in expected)
     splits = [s.split for s in specs]
     assert {"train", "val", "test"} <= set(splits)
     assert splits.count("train") > splits.count("val") > 0
@@ -129,10 +143,20 @@ def test_foam_plan_is_load_paths_with_the_paper_cases_in_test():
     paths = sim.plan_paths(cfg, seed=0)
     specs = [spec for path in paths for spec in path]
     assert len(specs) == cfg["n_samples"]
-    cases = {(s.scene.wheel, round(s.payload_kg, 6)) for s in specs if s.robot_case}
-    assert cases == {(w, p) for w in ("castor", "side") for p in (0.0, 5.0)}
-    assert all(s.split == "test" and s.scene.contact_x_m == 0.2 and s.scene.thickness_m == 0.08
-               for s in specs if s.robot_case)
+    cases = collections.Counter((s.scene.wheel, round(s.payload_kg, 6))
+                                for s in specs if s.robot_case)
+    assert cases == {(w, p): 5 for w in ("castor", "side") for p in (0.0, 5.0)}
+    assert all(s.split == "test" and abs(s.scene.contact_x_m - 0.2) <= 0.01
+               and s.scene.thickness_m == 0.08 for s in specs if s.robot_case)
+    # five draws of each wheel, each its own path: the wheel within ±1 cm of the board's
+    # centre, with its own depth noise
+    case_paths = [path for path in paths if path[0].robot_case]
+    assert len(case_paths) == 10
+    for wheel in ("castor", "side"):
+        mine = [path for path in case_paths if path[0].scene.wheel == wheel]
+        assert sorted(path[0].extra_meta["case_draw"] for path in mine) == [0, 1, 2, 3, 4]
+        assert np.ptp([path[0].scene.contact_x_m for path in mine]) > 0.002
+    assert len({s.noise_seed for s in specs if s.robot_case}) == 20
     for path in paths:
         first = path[0].scene
         # One board and wheel per path, forces rising, one split.
@@ -167,6 +191,8 @@ def test_foam_plan_is_load_paths_with_the_paper_cases_in_test():
     ("dataset.body.width_m=-0.3", "width_m"),
     ("dataset.val_fraction=1.5", "val_fraction"),
     ("dataset.cases.materials=[steel]", "steel"),
+    ("+dataset.cases.draws=0", "draws"),
+    ("+dataset.cases.position_jitter_m=-0.01", "position_jitter_m"),
 ])
 def test_bad_config_is_one_line_error_naming_the_culprit(override, culprit, tmp_path):
     with pytest.raises(ConfigError, match=culprit) as info:
@@ -231,7 +257,7 @@ SMALL_FOAM = ("dataset.grid.resolution=32", "dataset.grid.pitch_m=0.0045",
 
 
 def test_foam_dataset_records_the_contact_and_its_grid_holds_the_sink(tmp_path):
-    cfg = dataset_cfg("foam", "dataset.n_samples=7", "dataset.load.forces_per_path=3",
+    cfg = dataset_cfg("foam", "dataset.n_samples=7", "dataset.cases.draws=1", "dataset.load.forces_per_path=3",
                       "dataset.load.near_edge_fraction=1.0", *SMALL_FOAM)
     dataset = open_dataset(sim.simulate_dataset(cfg, tmp_path / "foam", seed=0, progress=False))
     names = [f.name for f in dataset.condition_fields]
@@ -262,7 +288,8 @@ def test_foam_dataset_records_the_contact_and_its_grid_holds_the_sink(tmp_path):
 
 
 def test_a_load_the_foam_cannot_carry_is_one_line_and_writes_nothing(tmp_path):
-    cfg = dataset_cfg("foam", "dataset.n_samples=5", "dataset.load.payload_kg=[400.0,400.0]",
+    cfg = dataset_cfg("foam", "dataset.n_samples=5", "dataset.cases.draws=1",
+                      "dataset.load.payload_kg=[400.0,400.0]",
                       *SMALL_FOAM)
     with pytest.raises(DataError, match="cannot carry") as info:
         sim.simulate_dataset(cfg, tmp_path / "foam", seed=0, progress=False)

@@ -6,7 +6,7 @@
 # Random training loads 20-300 N spread deflections over 0-4 voxels of the 1 cm grid.
 name: bridge
 scene: bridge
-n_samples: 200
+n_samples: 248
 materials: [plywood, aluminium]
 body:
   length_m: 0.6
@@ -17,11 +17,15 @@ load:
   load_position_m: [0.05, 0.55]
   # the robot's side-wheel axle line: 4 cm along the span, 23 cm across (defonet.physics.loads)
   patch_m: [0.04, 0.23]
-# Table I: both materials × payload 0/5 kg × positions 10/20/30 cm, always in the test split.
+# Table I: both materials × payload 0/5 kg × positions 10/20/30 cm, always in the test split,
+# 5 draws of each (a cell's RMSE is over 5 samples): the robot stops within ±1 cm of its mark,
+# and every draw has its own depth noise.
 cases:
   split: test
   payload_kg: [0.0, 5.0]
   load_position_m: [0.1, 0.2, 0.3]
+  draws: 5
+  position_jitter_m: 0.01
 val_fraction: 0.15
 test_fraction: 0.15
 # 64³ voxels of 1 cm; origin offset by a quarter voxel so no face lies on a voxel plane.

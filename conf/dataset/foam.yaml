@@ -9,7 +9,7 @@
 # 0.73 / 1.07 cm.
 name: foam
 scene: foam
-n_samples: 150
+n_samples: 166
 materials: [pu_foam_soft, pu_foam_firm]
 wheels: [castor, side]
 physics:
@@ -25,12 +25,16 @@ load:
   # share of paths whose wheel stands near a board end (that edge then lies inside the grid)
   near_edge_fraction: 0.3
   edge_distance_m: [0.04, 0.065]
-# The paper's cases (both wheels × payload 0 / 5 kg, soft foam, board centre): test split.
+# The paper's cases (both wheels × payload 0 / 5 kg, soft foam, board centre): test split,
+# 5 draws of each (a cell's sink RMSE is over 5 samples): the wheel stands within ±1 cm of the
+# centre, and every draw has its own depth noise.
 cases:
   split: test
   materials: [pu_foam_soft]
   thickness_m: 0.08
   payload_kg: [0.0, 5.0]
+  draws: 5
+  contact_jitter_m: 0.01
 val_fraction: 0.15
 test_fraction: 0.15
 # FEM mesh: Hex1 bricks of 5 mm under the wheel (sink within ~1 % of a 4 mm mesh for the castor,

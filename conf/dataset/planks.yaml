@@ -4,7 +4,7 @@
 # physical units instead of on a material name (docs/physics.md, "Planks").
 name: planks
 scene: bridge
-n_samples: 240
+n_samples: 400
 # the named planks of the test split (below); drawn planks carry no material name
 materials: [plywood, aluminium]
 body:
@@ -32,16 +32,25 @@ validity:
   max_bending_strain: 0.01
   # below a tenth of a voxel the grids cannot see the sag: such a sample teaches nothing
   min_deflection_voxels: 0.1
+# A share of the draws are the paper's two planks (dataset.materials at their dataset.cases
+# thickness, each with its own modulus and Poisson's ratio) under random loads: the model that
+# reaches any plank then holds the boards a robot knows by name as tightly as the bridge model,
+# which trains on nothing else. Drawn planks are rejected about half the time and named ones
+# almost never, so 0.15 of the draws gives about a quarter of the kept training planks.
+anchor_share: 0.15
 # Bands of (E, t) that training never sees: every drawn plank inside one goes to test.
 held_out:
   youngs_modulus_pa: [12.0e9, 25.0e9]
   thickness_m: [0.010, 0.012]
-# The paper's two planks (conf/dataset/bridge.yaml) under its Table I loads, always in test.
+# The paper's two planks (conf/dataset/bridge.yaml) under its Table I loads, always in test,
+# drawn as the bridge draws them (5 a cell, ±1 cm, own depth noise).
 cases:
   split: test
   thickness_m: {plywood: 0.0055, aluminium: 0.005}
   payload_kg: [0.0, 5.0]
   load_position_m: [0.1, 0.2, 0.3]
+  draws: 5
+  position_jitter_m: 0.01
 # With held-out bands the test split is the bands and the named planks; validation (and the
 # calibrated margin) comes from the training bands.
 val_fraction: 0.15

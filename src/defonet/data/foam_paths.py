@@ -76,14 +76,21 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
     paths: list[dict] = []
     cases = cfg.get("cases") or {}
     if cases:
+        from defonet.data.simulate import case_draws
+
         split = cases.get("split", "test")
+        # Each draw is its own path: the wheel a little off the board's centre (a robot never
+        # stops exactly on its mark) and its own depth noise.
+        draws, jitter_m = case_draws(cases, "contact_jitter_m")
         for material in cases.get("materials", cfg["materials"]):
             for wheel in cases.get("wheels", cfg["wheels"]):
                 payloads = sorted(float(p) for p in cases.get("payload_kg", [0.0]))
-                paths.append({"material": material, "wheel": wheel,
-                              "thickness_m": _number(cases, "thickness_m", "dataset.cases"),
-                              "contact_x_m": length_m / 2, "payloads": payloads,
-                              "split": split, "robot_case": True})
+                for draw in range(draws):
+                    offset_m = float(rng.uniform(-jitter_m, jitter_m)) if jitter_m else 0.0
+                    paths.append({"material": material, "wheel": wheel,
+                                  "thickness_m": _number(cases, "thickness_m", "dataset.cases"),
+                                  "contact_x_m": length_m / 2 + offset_m, "payloads": payloads,
+                                  "split": split, "robot_case": True, "case_draw": draw})
     n_cases = sum(len(p["payloads"]) for p in paths)
     if n_cases > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {n_cases} fixed cases")
@@ -119,7 +126,8 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
                 f"{prefix}-{number:05d}", path["split"],
                 scene(path["material"], path["wheel"], path["thickness_m"], path["contact_x_m"],
                       force),
-                payload, int(rng.integers(0, 2**31 - 1)), path["robot_case"]))
+                payload, int(rng.integers(0, 2**31 - 1)), path["robot_case"],
+                {"case_draw": path["case_draw"]} if "case_draw" in path else {}))
             number += 1
         planned.append(specs)
     return planned

@@ -180,7 +180,7 @@ def _int(cfg: dict, key: str, where: str = "dataset") -> int:
 
 def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator,
                   rejected: dict | None = None) -> list[SampleSpec]:
-    cases = _fixed_cases(cfg)
+    cases = _fixed_cases(cfg, rng)
     if len(cases) > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {len(cases)} fixed cases")
     if is_planks(cfg):
@@ -211,24 +211,55 @@ def _check_categories(cfg: dict, specs: list[SampleSpec]) -> None:
                               f"dataset.wheels {list(cfg['wheels'])}")
 
 
-def _fixed_cases(cfg: dict) -> list[dict]:
-    """The paper's robot cases (e.g. Table I), always present, in their configured split."""
+def case_draws(block: dict, jitter_key: str) -> tuple[int, float]:
+    """(draws per paper case, half-width m of the jitter of where its load stands), read from
+    a dataset's `cases` block. Each draw is its own FEM sample with its own depth noise, so a
+    table cell is an RMSE over draws, not one roll of the noise."""
+    try:
+        draws = int(block.get("draws", 1))
+        jitter_m = float(block.get(jitter_key, 0.0))
+    except (TypeError, ValueError):
+        raise ConfigError(f"dataset.cases.draws must be an integer and dataset.cases."
+                          f"{jitter_key} a number, got {block.get('draws')!r} and "
+                          f"{block.get(jitter_key)!r}") from None
+    if draws < 1 or not jitter_m >= 0:
+        raise ConfigError(f"dataset.cases: need draws >= 1 and {jitter_key} >= 0, got "
+                          f"{draws} and {jitter_m}")
+    return draws, jitter_m
+
+
+def _fixed_cases(cfg: dict, rng: np.random.Generator) -> list[dict]:
+    """The paper's robot cases (e.g. Table I), always present, in their configured split:
+    `cases.draws` of each, the load's position jittered by up to `cases.position_jitter_m`
+    (a robot never stops exactly on its mark). A draw records its case's nominal position."""
     block = cfg.get("cases") or {}
     if not block:
         return []
     split = block.get("split", "test")
     if split not in SPLITS:
         raise ConfigError(f"dataset.cases.split must be one of {SPLITS}, got {split!r}")
+    draws, jitter_m = case_draws(block, "position_jitter_m")
     cases = []
     lengths = block.get("length_m") or [None]
     for material in block.get("materials", cfg["materials"]):
         for length in lengths:
             for payload in block.get("payload_kg", [0.0]):
                 for position in block.get("load_position_m", ["midspan"]):
-                    cases.append({"material": material, "length_m": length,
-                                  "payload_kg": float(payload), "position": position,
-                                  "wheel": None, "robot_case": True, "split": split})
+                    for draw in range(draws):
+                        cases.append({"material": material, "length_m": length,
+                                      "payload_kg": float(payload),
+                                      "position": _jittered(position, jitter_m, rng),
+                                      "case_position": position, "case_draw": draw,
+                                      "wheel": None, "robot_case": True, "split": split})
     return cases
+
+
+def _jittered(position, jitter_m: float, rng: np.random.Generator):
+    """A load position moved by up to ±jitter_m (`midspan` moves off the centre by as much);
+    no jitter draws nothing, so a dataset without it keeps its random stream."""
+    if jitter_m == 0:
+        return position
+    return {"nominal": position, "offset_m": float(rng.uniform(-jitter_m, jitter_m))}
 
 
 def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
@@ -239,7 +270,13 @@ def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
     lengths = body.get("length_m")
     length = float(rng.choice(lengths)) if isinstance(lengths, (list, tuple)) else lengths
     plank = {}
-    if is_planks(cfg):
+    anchor = _anchor(cfg, rng) if is_planks(cfg) else None
+    if anchor is not None:
+        material = anchor
+        plank["youngs_modulus_pa"] = get_material(anchor).youngs_modulus_pa
+        plank["thickness_m"] = _thickness(_get(cfg, "cases"), anchor, "dataset.cases")
+        plank["anchor"] = True
+    elif is_planks(cfg):
         # log-uniform modulus: as many soft boards per decade as stiff plates
         low, high = _range(body, "youngs_modulus_pa", "dataset.body")
         if not low > 0:
@@ -259,6 +296,18 @@ def _random_case(cfg: dict, rng: np.random.Generator) -> dict:
         position = float(rng.uniform(lo, hi))
     return {"material": material, "length_m": length, "force_n": force, "position": position,
             "wheel": None, "robot_case": False, **plank}
+
+
+def _anchor(cfg: dict, rng: np.random.Generator) -> str | None:
+    """The named plank (one of dataset.materials at its dataset.cases thickness) this draw
+    takes, for a share `dataset.anchor_share` of the draws; None for a drawn plank. A share
+    of 0 draws nothing, so the random stream stays that of a dataset without anchors."""
+    share = float(cfg.get("anchor_share") or 0.0)
+    if not 0 <= share < 1:
+        raise ConfigError(f"dataset.anchor_share must be in [0, 1), got {share!r}")
+    if share == 0 or rng.random() >= share:
+        return None
+    return str(rng.choice(list(_get(cfg, "materials"))))
 
 
 #: The planks' validity limits (dataset.validity), in the order a draw is checked.
@@ -377,7 +426,11 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
     mesh = dict(cfg.get("fem") or {})
     length = float(case["length_m"] if case["length_m"] is not None else _first(body["length_m"]))
     extra_meta = {}
-    if "youngs_modulus_pa" in case:
+    if case.get("anchor"):
+        # A named plank under a random load: the table's material at its cases thickness.
+        thickness = float(case["thickness_m"])
+        extra_meta.update(anchor=True, held_out=held_out_bands(cfg, case))
+    elif "youngs_modulus_pa" in case:
         # A drawn plank: a material of its own, Poisson's ratio from dataset.body.
         thickness = float(case["thickness_m"])
         material = Material("plank", float(case["youngs_modulus_pa"]),
@@ -394,7 +447,10 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
     else:
         thickness = _thickness(body, material)
     force = robot_weight_n(payload) if case.get("force_n") is None else case["force_n"]
-    position = length / 2 if case["position"] == "midspan" else float(case["position"])
+    position = _position_m(case["position"], length)
+    if "case_draw" in case:
+        extra_meta.update(case_draw=int(case["case_draw"]),
+                          case_position_m=_position_m(case["case_position"], length))
     scene = BridgeScene(length, float(body["width_m"]), thickness, material, force, position,
                         load_patch_m=tuple(_get(load, "patch_m", "dataset.load")), **mesh)
     if payload is None:
@@ -402,6 +458,13 @@ def _bridge_spec(cfg: dict, name: str, split: str, case: dict, noise_seed: int) 
         payload = force / GRAVITY_M_S2 - TURTLEBOT2_MASS_KG
     return SampleSpec(name, split, scene, float(payload), noise_seed, bool(case["robot_case"]),
                       extra_meta)
+
+
+def _position_m(position, length_m: float) -> float:
+    """A case's load position in metres: a number, `midspan`, or a jittered one of these."""
+    if isinstance(position, dict):
+        return _position_m(position["nominal"], length_m) + position["offset_m"]
+    return length_m / 2 if position == "midspan" else float(position)
 
 
 def _first(value):
