@@ -13,17 +13,17 @@ n_jobs: 2
 # extra Hydra overrides for src/simulate.py (e.g. a small grid for a smoke run).
 datasets:
   bridge:
-    n_samples: 200
+    n_samples: 248
     overrides: ""
   foam:
-    n_samples: 120
+    n_samples: 136
     overrides: ""
   generalisation:
     n_samples: 200
     overrides: ""
   # beyond the paper: any plank (E 2-210 GPa, t 3-15 mm; held-out bands in test)
   planks:
-    n_samples: 240
+    n_samples: 400
     overrides: ""
 
 # What `import` brings in from elsewhere (none by default): name -> source (tfrecord | comsol),
