@@ -446,6 +446,15 @@ def test_the_paper_planks_through_the_planks_model_are_held_to_the_bridge_model(
     assert named_planks_target({"bridge": bridge, "planks": far})[0]["met"] is False
     assert named_planks_target({"planks": far}) == []
     assert "0.350 vs 0.200 vox" in "\n".join(targets_markdown({"bridge": bridge, "planks": far}))
+    # the README's row: the planks model's figure, the bridge model's beside it
+    from defonet.evaluation.results import _named_planks_rows, results_digest
+
+    row, = _named_planks_rows({"bridge": bridge, "planks": far})
+    assert row["gan"] == pytest.approx(0.35) and row["autoencoder"] is None
+    assert row["measure"].endswith("mean of the cells; bridge model 0.200")
+    alone, = [r for r in results_digest({"planks": far}, {}, "cpu", None)["rows"]
+              if r["measure"].startswith("the paper's two planks")]
+    assert alone["measure"].endswith("mean of the cells")
 
 
 def test_the_route_planner_conditions_a_planks_model_on_the_maps_plank(tmp_path):

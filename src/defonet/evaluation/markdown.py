@@ -339,16 +339,24 @@ def _table_i_error_vox(data: dict, table: dict | None, method: str = "gan") -> f
     return float(sum(values) / len(values) / (100 * pitch_m))
 
 
-def named_planks_target(experiments: dict[str, dict]) -> list[dict]:
-    """The paper's planks through the planks model against the bridge model's Table I."""
+def named_planks_error_vox(experiments: dict[str, dict],
+                           method: str = "gan") -> tuple[float | None, float | None]:
+    """(planks model, bridge model): a method's mean Table I RMSE in voxels on the paper's two
+    planks, None where an experiment or its table is missing."""
     bridge = next((d for d in experiments.values()
                    if "table_i" in d.get("scenario_tables", {})), None)
     planks = next((d for d in experiments.values()
                    if "planks" in d.get("scenario_tables", {})), None)
-    if bridge is None or planks is None:
-        return []
-    ours = _table_i_error_vox(planks, planks["scenario_tables"]["planks"].get("named"))
-    theirs = _table_i_error_vox(bridge, bridge["scenario_tables"]["table_i"])
+    ours = None if planks is None else _table_i_error_vox(
+        planks, planks["scenario_tables"]["planks"].get("named"), method)
+    theirs = None if bridge is None else _table_i_error_vox(
+        bridge, bridge["scenario_tables"]["table_i"], method)
+    return ours, theirs
+
+
+def named_planks_target(experiments: dict[str, dict]) -> list[dict]:
+    """The paper's planks through the planks model against the bridge model's Table I."""
+    ours, theirs = named_planks_error_vox(experiments)
     if ours is None or theirs is None:
         return []
     return [{"target": f"planks: the paper's planks within {NAMED_PLANKS_MARGIN_VOX} voxel of "

@@ -15,7 +15,7 @@ from pathlib import Path
 from defonet import outputs
 from defonet.errors import DataError
 from defonet.evaluation import scenarios
-from defonet.evaluation.markdown import _fmt, _paper_order
+from defonet.evaluation.markdown import _fmt, _paper_order, named_planks_error_vox
 
 #: The lines that fence the generated table in README.md (the start line also says so).
 START_MARKER = "<!-- results:start: written by the report stage from reports/results.json -->"
@@ -114,6 +114,17 @@ def _planks_rows(table: dict) -> list[dict]:
     return rows
 
 
+def _named_planks_rows(experiments: dict[str, dict]) -> list[dict]:
+    """The paper's two planks through the planks model, beside the bridge model's IcGAN."""
+    gan, bridge = named_planks_error_vox(experiments, "gan")
+    autoencoder, _ = named_planks_error_vox(experiments, "autoencoder")
+    if gan is None and autoencoder is None:
+        return []
+    beside = "" if bridge is None else f"; bridge model {_fmt(bridge, 3)}"
+    return [_row("planks (beyond the paper)", "the paper's two planks: Table I RMSE (voxels), "
+                 f"mean of the cells{beside}", 3, None, gan, autoencoder)]
+
+
 def results_digest(experiments: dict[str, dict], environment: dict | None,
                    profile: str | None, code: str | None) -> dict:
     """The README's rows from every experiment's metrics.json, with the CPU and the code that
@@ -130,6 +141,7 @@ def results_digest(experiments: dict[str, dict], environment: dict | None,
             rows += _generalisation_rows(tables["generalisation"])
         if "planks" in tables:
             rows += _planks_rows(tables["planks"])
+    rows += _named_planks_rows(experiments)
     profiles = sorted({str(m.get("profile")) for m in experiments.values()})
     return {"source": "the report stage, from `reports/eval/*/metrics.json`", "code": code,
             "profile": profile or ", ".join(profiles) or None,
