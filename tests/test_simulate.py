@@ -127,6 +127,29 @@ def test_bridge_plan_puts_five_draws_of_each_table_one_case_in_test_split():
     assert len({s.name for s in specs}) == len(specs)
 
 
+@pytest.mark.parametrize("scene, n_cases", [("bridge", 12), ("foam", 4)])
+def test_more_case_draws_never_redraw_the_random_samples(scene, n_cases):
+    """The paper cases' jitter and further draws come from a stream of their own: five draws
+    instead of one leave every random sample (its body, load, split and depth noise) and each
+    case's first depth noise as the seed gave them."""
+    def randoms(*overrides):
+        specs = sim.plan_samples(dataset_cfg(scene, *overrides), seed=0)
+        return [(s.scene, s.split, s.noise_seed, s.payload_kg) for s in specs if not s.robot_case]
+
+    def first_noise(*overrides):
+        specs = sim.plan_samples(dataset_cfg(scene, *overrides), seed=0)
+        return [s.noise_seed for s in specs if s.robot_case and s.extra_meta["case_draw"] == 0]
+
+    extra = 4 * n_cases  # the four draws more of each case
+    one = randoms("dataset.cases.draws=1", f"dataset.n_samples={100 + n_cases}")
+    five = randoms("dataset.cases.draws=5", f"dataset.n_samples={100 + n_cases + extra}")
+    assert len(one) == len(five) == 100 and one == five
+    assert first_noise("dataset.cases.draws=1", f"dataset.n_samples={100 + n_cases}") == \
+        first_noise("dataset.cases.draws=5", f"dataset.n_samples={100 + n_cases + extra}")
+    assert sim.plan_samples(dataset_cfg(scene), seed=1)[-1].noise_seed != \
+        sim.plan_samples(dataset_cfg(scene), seed=0)[-1].noise_seed
+
+
 def test_generalisation_plan_holds_out_lengths_and_loads_mid_span():
     specs = sim.plan_samples(dataset_cfg("generalisation"), seed=0)
     train_lengths = {s.scene.length_m for s in specs if s.split != "test"}

@@ -73,10 +73,12 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
                                 contact_x_m, physics_model=physics_model,
                                 **mesh)
 
+    from defonet.data.simulate import case_draws, case_stream, noise_stream
+
+    case_rng = case_stream(rng)
     paths: list[dict] = []
     cases = cfg.get("cases") or {}
     if cases:
-        from defonet.data.simulate import case_draws
 
         split = cases.get("split", "test")
         # Each draw is its own path: the wheel a little off the board's centre (a robot never
@@ -86,7 +88,7 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
             for wheel in cases.get("wheels", cfg["wheels"]):
                 payloads = sorted(float(p) for p in cases.get("payload_kg", [0.0]))
                 for draw in range(draws):
-                    offset_m = float(rng.uniform(-jitter_m, jitter_m)) if jitter_m else 0.0
+                    offset_m = float(case_rng.uniform(-jitter_m, jitter_m)) if jitter_m else 0.0
                     paths.append({"material": material, "wheel": wheel,
                                   "thickness_m": _number(cases, "thickness_m", "dataset.cases"),
                                   "contact_x_m": length_m / 2 + offset_m, "payloads": payloads,
@@ -126,7 +128,8 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
                 f"{prefix}-{number:05d}", path["split"],
                 scene(path["material"], path["wheel"], path["thickness_m"], path["contact_x_m"],
                       force),
-                payload, int(rng.integers(0, 2**31 - 1)), path["robot_case"],
+                payload, int(noise_stream(path, rng, case_rng).integers(0, 2**31 - 1)),
+                path["robot_case"],
                 {"case_draw": path["case_draw"]} if "case_draw" in path else {}))
             number += 1
         planned.append(specs)

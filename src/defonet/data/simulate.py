@@ -178,9 +178,25 @@ def _int(cfg: dict, key: str, where: str = "dataset") -> int:
         raise ConfigError(f"{where}.{key} must be an integer, got {value!r}") from None
 
 
+def case_stream(rng: np.random.Generator) -> np.random.Generator:
+    """The paper cases' own random stream, spawned from the dataset's without advancing it:
+    every jitter and the depth noise of every draw after the first come from it (the first
+    draw's noise from the dataset's stream, where a case's noise always came from). More or
+    fewer draws then never redraw the random samples, and a dataset without draws or jitter is
+    the one it always was."""
+    return rng.spawn(1)[0]
+
+
+def noise_stream(case: dict, rng: np.random.Generator,
+                 case_rng: np.random.Generator) -> np.random.Generator:
+    """Where a sample's depth-noise seed comes from (see `case_stream`)."""
+    return case_rng if case.get("robot_case") and case.get("case_draw", 0) > 0 else rng
+
+
 def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator,
                   rejected: dict | None = None) -> list[SampleSpec]:
-    cases = _fixed_cases(cfg, rng)
+    case_rng = case_stream(rng)
+    cases = _fixed_cases(cfg, case_rng)
     if len(cases) > n_samples:
         raise ConfigError(f"dataset.n_samples={n_samples} is fewer than the {len(cases)} fixed cases")
     if is_planks(cfg):
@@ -192,7 +208,7 @@ def _plan_bridges(cfg: dict, n_samples: int, rng: np.random.Generator,
     labelled = [(case, case["split"]) for case in cases] + list(zip(randoms, splits))
     prefix = _get(cfg, "name")
     specs = [_bridge_spec(cfg, f"{prefix}-{i:05d}", split, case,
-                          int(rng.integers(0, 2**31 - 1)))
+                          int(noise_stream(case, rng, case_rng).integers(0, 2**31 - 1)))
              for i, (case, split) in enumerate(labelled)]
     _check_categories(cfg, specs)
     return specs
