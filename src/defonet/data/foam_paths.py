@@ -79,7 +79,6 @@ def plan_foam_paths(cfg: dict, n_samples: int, rng: np.random.Generator) -> list
     paths: list[dict] = []
     cases = cfg.get("cases") or {}
     if cases:
-
         split = cases.get("split", "test")
         # Each draw is its own path: the wheel a little off the board's centre (a robot never
         # stops exactly on its mark) and its own depth noise.

@@ -272,7 +272,7 @@ def _fixed_cases(cfg: dict, rng: np.random.Generator) -> list[dict]:
 
 def _jittered(position, jitter_m: float, rng: np.random.Generator):
     """A load position moved by up to ±jitter_m (`midspan` moves off the centre by as much);
-    no jitter draws nothing, so a dataset without it keeps its random stream."""
+    no jitter draws nothing."""
     if jitter_m == 0:
         return position
     return {"nominal": position, "offset_m": float(rng.uniform(-jitter_m, jitter_m))}
