@@ -40,7 +40,9 @@ imports: {}
 # budget: a fixed count, never a wall-clock cap, so a model is a function of its inputs.
 # `overrides` go to src/train.py. 24 epochs at the fast schedule's constant rate: measured on
 # the bridge (seed 0), validation fell 0.88 -> 0.12 voxel by epoch 14 and 0.07-0.09 over epochs
-# 16-19; the same budget annealed x0.92 or x0.85 a epoch ended at 0.14 and 0.25.
+# 16-19; the same budget annealed x0.92 or x0.85 a epoch ended at 0.14 and 0.25. The foam
+# autoencoder leaves its all-flat start only at epoch ~14 and was still falling at 24 (best
+# 0.54 voxel at epoch 21): 40 epochs reach 0.31-0.37 over epochs 28-39.
 autoencoders:
   bridge_ae:
     experiment: bridge
@@ -48,7 +50,7 @@ autoencoders:
     overrides: ""
   foam_ae:
     experiment: foam
-    max_epochs: 24
+    max_epochs: 40
     overrides: ""
   generalisation_ae:
     experiment: generalisation
@@ -60,9 +62,13 @@ autoencoders:
     overrides: ""
 
 # What `train` fits: the three paper experiments' IcGANs and the planks one, each an adversarial
-# fine-tune of its scenario's autoencoder (`init_from`, a DVC dependency; its first validation scores the
-# autoencoder unchanged, so the exported IcGAN is never worse on validation). From scratch
-# instead: `overrides: "init_from=null optim=fast"` (and more epochs).
+# fine-tune of its scenario's autoencoder (`init_from`, a DVC dependency; its first validation
+# scores the autoencoder unchanged, so the exported IcGAN is never worse on validation) at a
+# rate falling to zero over `max_epochs` (conf/optim/finetune.yaml). Measured on validation
+# (seed 0): the generalisation fine-tune drifts up from its autoencoder's 0.054 voxel the longer
+# it trains (0.061 at the end of 4 epochs, 0.079 of 8), so it gets 4; the bridge's keeps a
+# constant rate (conf/experiment/bridge.yaml). From scratch instead:
+# `overrides: "init_from=null optim=fast"` (and more epochs).
 experiments:
   bridge:
     experiment: bridge
@@ -80,7 +86,7 @@ experiments:
     experiment: generalisation
     loss: icgan
     init_from: generalisation_ae
-    max_epochs: 8
+    max_epochs: 4
     overrides: "optim=finetune"
   planks:
     experiment: planks

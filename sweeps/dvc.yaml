@@ -5,6 +5,9 @@
 # the pipeline's autoencoder-then-IcGAN per paper experiment. They train for hours on 2 cores,
 # so they live outside the default target (run `dvc repro` first: they read its models):
 #   dvc repro sweeps/dvc.yaml
+# The seed sets train each experiment at the pipeline's budgets, read from its params.yaml.
+vars:
+  - ../params.yaml:autoencoders,experiments
 stages:
   ablation_condition_layer:
     wdir: ..
@@ -117,12 +120,24 @@ stages:
           cache: false
 
   # The pipeline's IcGAN against its autoencoder over 5 seeds, per paper experiment: each seed
-  # trains the autoencoder (24 epochs) and fine-tunes the IcGAN from it (8), as dvc.yaml does.
+  # trains the autoencoder and fine-tunes the IcGAN from it for the epochs dvc.yaml gives them.
   seeds:
-    foreach: [bridge, foam, generalisation]
+    foreach:
+      bridge:
+        autoencoder_epochs: ${autoencoders.bridge_ae.max_epochs}
+        icgan_epochs: ${experiments.bridge.max_epochs}
+      foam:
+        autoencoder_epochs: ${autoencoders.foam_ae.max_epochs}
+        icgan_epochs: ${experiments.foam.max_epochs}
+      generalisation:
+        autoencoder_epochs: ${autoencoders.generalisation_ae.max_epochs}
+        icgan_epochs: ${experiments.generalisation.max_epochs}
     do:
       wdir: ..
-      cmd: python src/sweep.py sweep=seeds sweep.experiment=${item}
+      cmd: >-
+        python src/sweep.py sweep=seeds sweep.experiment=${key}
+        "sweep.chain.autoencoder=['loss=autoencoder','trainer.max_epochs=${item.autoencoder_epochs}']"
+        "sweep.chain.icgan=['loss=icgan','optim=finetune','trainer.max_epochs=${item.icgan_epochs}']"
       deps:
         - src/sweep.py
         - src/defonet/sweeps
@@ -135,14 +150,14 @@ stages:
         - conf/train.yaml
         - conf/model
         - conf/loss
-        - conf/experiment/${item}.yaml
-        - data/datasets/${item}
+        - conf/experiment/${key}.yaml
+        - data/datasets/${key}
       outs:
-        - reports/seeds_${item}.md:
+        - reports/seeds_${key}.md:
             cache: false
-        - reports/seeds_${item}.png
+        - reports/seeds_${key}.png
       metrics:
-        - reports/seeds_${item}.json:
+        - reports/seeds_${key}.json:
             cache: false
 
   # The paper's claims beside what the reports above found: reports/claims.json and the

@@ -117,6 +117,7 @@ def test_tracking_uri_defaults_to_sqlite_and_follows_the_environment(monkeypatch
     ("optim.lr=0", "optim.lr"),
     ("optim.critic_lr=-1", "optim.critic_lr"),
     ("optim.lr_gamma=1.5", "optim.lr_gamma"),
+    ("optim.lr_anneal_fraction=2", "optim.lr_anneal_fraction"),
     ("data.batch_size=0", "data.batch_size"),
     ("monitor.mode=lowest", "monitor.mode"),
     ("monitor.metric=train/iou", "monitor.metric"),

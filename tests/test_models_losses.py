@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -131,14 +133,32 @@ def test_tsdf_change_weight_weighs_the_voxels_the_deformation_moved():
 
 
 def test_learning_rate_schedule_is_the_papers_then_an_optional_exponential_decay():
-    from dataclasses import replace
-
     from defonet.models.settings import OptimSpec
 
     paper = OptimSpec(lr_initial=5e-4, lr_initial_epochs=1, lr_gamma=1.0, lr=1e-4, beta1=0.5,
-                      beta2=0.999, critic_lr=None, ema_decay=0.0, fused=True)
+                      beta2=0.999, critic_lr=None, ema_decay=0.0, fused=True,
+                      lr_anneal_fraction=0.0)
     assert [paper.generator_lr(e) for e in range(3)] == [5e-4, 1e-4, 1e-4]
     decayed = replace(paper, lr_gamma=0.5)
     assert decayed.generator_lr(0) == 5e-4  # the initial epochs are not decayed
     assert [decayed.generator_lr(e) for e in (1, 2, 4)] == pytest.approx([1e-4, 5e-5, 1.25e-5])
     assert paper.critic_lr_for(1e-3) == 1e-3 and replace(paper, critic_lr=1e-4).critic_lr_for(1e-3) == 1e-4
+
+
+def test_the_annealing_tail_lowers_the_rate_linearly_toward_zero_over_the_budgets_end():
+    from defonet.models.settings import OptimSpec
+
+    constant = OptimSpec(lr_initial=2e-4, lr_initial_epochs=0, lr_gamma=1.0, lr=2e-4, beta1=0.5,
+                         beta2=0.999, critic_lr=1e-4, ema_decay=0.0, fused=True,
+                         lr_anneal_fraction=0.0)
+    whole = replace(constant, lr_anneal_fraction=1.0)
+    # over the whole run of 4 epochs: 4/5, 3/5, 2/5, 1/5 of the rate, never zero
+    assert [whole.generator_lr(e, 4) for e in range(4)] == pytest.approx([1.6e-4, 1.2e-4, 8e-5, 4e-5])
+    half = replace(constant, lr_anneal_fraction=0.5)
+    assert [half.generator_lr(e, 8) for e in range(8)] == pytest.approx(
+        [2e-4] * 4 + [2e-4 * k / 5 for k in (4, 3, 2, 1)])
+    # the tail needs a budget: a clock-capped run (max_epochs -1) keeps the rate; 0 = no tail
+    assert whole.generator_lr(3, -1) == whole.generator_lr(3) == 2e-4
+    assert [constant.generator_lr(e, 4) for e in range(4)] == [2e-4] * 4
+    # the critic keeps its own fixed rate
+    assert whole.critic_lr_for(whole.generator_lr(3, 4)) == 1e-4

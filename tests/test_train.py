@@ -419,3 +419,28 @@ def test_the_initial_weights_are_replaced_only_by_a_gain_beyond_the_margin():
     trained_only = GeneratorExport(".", {}, SimpleNamespace(), "h", "val/x", "min", None)
     assert not trained_only._improves(0.5, initial=True)
     assert trained_only._improves(9.0, initial=False)
+
+
+class RatesSeen(Callback):
+    """The generator's and the critic's rate in each epoch, as the optimisers hold them."""
+
+    def __init__(self):
+        self.generator, self.critic = [], []
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        opt_g, opt_d = trainer.optimizers
+        self.generator.append(opt_g.param_groups[0]["lr"])
+        self.critic.append(opt_d.param_groups[0]["lr"])
+
+
+def test_a_fine_tune_lowers_its_rate_toward_zero_over_its_budget(dataset, tmp_path):
+    rates = RatesSeen()
+    cfg = tiny_cfg(dataset, tmp_path, "logger=none", "optim=finetune",
+                   "optim.lr_anneal_fraction=1.0", "trainer.max_epochs=3",
+                   "image_every_n_epochs=0")
+    train(cfg, extra_callbacks=[rates])
+    assert rates.generator == pytest.approx([cfg.optim.lr * k / 4 for k in (3, 2, 1)])
+    assert rates.critic == pytest.approx([cfg.optim.critic_lr] * 3)
+    # the fine-tune falls to zero by default; the bridge's keeps its constant rate
+    assert compose("train", ["+experiment=foam", "optim=finetune"]).optim.lr_anneal_fraction == 1.0
+    assert compose("train", ["+experiment=bridge", "optim=finetune"]).optim.lr_anneal_fraction == 0.0

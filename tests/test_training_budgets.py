@@ -31,7 +31,8 @@ def _render(template: str, scope: dict) -> str:
 
 
 def _stage_commands(dvc_file: Path) -> list[tuple[str, str]]:
-    """(stage name, command) for every stage, a foreach expanded over its items."""
+    """(stage name, command) for every stage, a foreach expanded over its items (whose own
+    values may interpolate params.yaml, the file sweeps/dvc.yaml reads as its `vars`)."""
     stages = yaml.safe_load(dvc_file.read_text())["stages"]
     out = []
     for name, stage in stages.items():
@@ -43,6 +44,9 @@ def _stage_commands(dvc_file: Path) -> list[tuple[str, str]]:
             items = _lookup(items.strip("${}"), PARAMS)
         pairs = items.items() if isinstance(items, dict) else ((item, item) for item in items)
         for key, item in pairs:
+            if isinstance(item, dict):
+                item = {k: _render(v, PARAMS) if isinstance(v, str) else v
+                        for k, v in item.items()}
             scope = {**PARAMS, "key": key, "item": item}
             out.append((f"{name}@{key}", _render(stage["do"]["cmd"], scope)))
     return out
@@ -126,13 +130,17 @@ def _pipeline_config(stage: str):
 
 @pytest.mark.parametrize("experiment", ["bridge", "foam", "generalisation"])
 def test_a_seed_set_trains_exactly_the_pipelines_autoencoder_and_icgan(experiment):
-    """Each link of the seed set composes the config its pipeline stage trains (same model,
-    loss, schedule, epochs, data), so the seed set measures the pipeline's own models; the IcGAN
+    """Each link of the seed set, as sweeps/dvc.yaml runs it, composes the config its pipeline
+    stage trains (same model, loss, schedule, epochs, data: foam's autoencoder and the
+    generalisation IcGAN train budgets of their own), so the seed set measures the pipeline's
+    own models; the IcGAN
     link starts from the autoencoder link as the pipeline's IcGAN starts from its autoencoder."""
     from defonet.sweeps import sweep_from_overrides
     from defonet.sweeps.runner import compose_train
 
-    spec, _ = sweep_from_overrides(["sweep=seeds", f"sweep.experiment={experiment}"])
+    command = dict(SWEEPS)[f"seeds@{experiment}"]
+    spec, _ = sweep_from_overrides(_overrides(command, "src/sweep.py"))
+    assert spec.experiment == experiment
     links = dict(spec.chain)
     autoencoder = next(k for k, v in PARAMS["autoencoders"].items()
                        if v["experiment"] == experiment)

@@ -12,3 +12,9 @@ data:
   path: data/datasets/bridge
 trainer:
   max_epochs: 12
+# The adversarial fine-tune (optim=finetune) keeps a constant rate here: measured on
+# validation (seed 0), the bridge IcGAN kept improving at it (0.093 -> 0.060 voxel in 8 epochs),
+# while the rate falling to zero gave 0.078 after 8 epochs and 0.071 after 12. (The schedule
+# the autoencoder trains, optim=fast, is constant anyway.)
+optim:
+  lr_anneal_fraction: 0.0

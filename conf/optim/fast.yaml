@@ -6,6 +6,10 @@ lr_initial: 2.0e-3
 lr_initial_epochs: 1
 # per-epoch factor on `lr` after the initial epochs (1 = constant)
 lr_gamma: 1.0
+# The share of the budget's epochs (trainer.max_epochs), at its end, over which the rate falls
+# linearly toward zero: with K = round(share × max_epochs), epoch max_epochs - k runs at
+# k / (K + 1) of it. 0 = a constant rate to the end, 1 = falling over the whole run.
+lr_anneal_fraction: 0.0
 lr: 1.0e-3
 critic_lr: 1.0e-4
 beta1: 0.5

@@ -1,8 +1,9 @@
 # The pipeline's IcGAN against its autoencoder over 5 seeds, on one experiment: each trial is
 # one seed of the pipeline's own two trainings (params.yaml `autoencoders` and `experiments`):
-# the autoencoder alone (24 epochs at the experiment's schedule), then the IcGAN fine-tuned
-# from it (8 epochs at optim=finetune). The seed draws the initial weights and the batch order of
-# both. One MLflow parent run for the set. The report (reports/seeds_<experiment>.{json,md,png})
+# the autoencoder alone at the experiment's schedule, then the IcGAN fine-tuned from it at
+# optim=finetune (24 and 8 epochs here, the bridge's; `dvc repro sweeps/dvc.yaml` passes each
+# experiment's budgets from params.yaml). The seed draws the initial weights and the batch order
+# of both. One MLflow parent run for the set. The report (reports/seeds_<experiment>.{json,md,png})
 # gives mean ± std over seeds, the bootstrap interval over seeds × test samples of the
 # difference in max-deflection error, Welch's test over seeds on the realism measures and the
 # intervals, and each method's seeds' own margins against their ensemble's:

@@ -2,8 +2,9 @@
 
 Per training step: `critic_steps` critic updates (Wasserstein loss, and on every `gp_every`-th
 update the gradient penalty), then one generator update on β L_AE + (1−β) L_gan. With β = 1 (the
-autoencoder baseline) the critic is never run. The learning rate follows the paper: `lr_initial` for the first `lr_initial_epochs`
-epochs, then `lr`, times `lr_gamma` per epoch after that (1 = the paper's constant rate).
+autoencoder baseline) the critic is never run. The learning rate follows the paper: `lr_initial`
+for the first `lr_initial_epochs` epochs, then `lr`, times `lr_gamma` per epoch after that (1 =
+the paper's constant rate); the last `lr_anneal_epochs` of the budget lower it toward zero.
 
 With `optim.ema_decay` > 0 (not in the paper) an exponential moving average of the generator's
 weights is kept beside it and is what validation scores, what is exported and what is calibrated:
@@ -218,7 +219,7 @@ class IcGAN(L.LightningModule):
         return [opt_g, opt_d]
 
     def current_lr(self) -> float:
-        return self.optim.generator_lr(self.current_epoch)
+        return self.optim.generator_lr(self.current_epoch, self.trainer.max_epochs)
 
     def critic_lr(self, generator_lr: float) -> float:
         return self.optim.critic_lr_for(generator_lr)

@@ -67,6 +67,9 @@ class OptimSpec(FromConfig):
     #: per-epoch factor on `lr` after the initial epochs (1 = constant)
     lr_gamma: float
     lr: float
+    #: the share of a fixed budget's epochs, at its end, over which the rate falls linearly
+    #: toward zero (0 = none, 1 = the whole run)
+    lr_anneal_fraction: float
     beta1: float
     beta2: float
     #: None = the critic follows the generator's schedule
@@ -85,17 +88,29 @@ class OptimSpec(FromConfig):
             require(0.0 <= value < 1.0, f"optim.{name}={value} must lie in [0, 1)")
         require(self.lr_initial_epochs >= 0, "optim.lr_initial_epochs must be >= 0")
         require(0.0 < self.lr_gamma <= 1.0, f"optim.lr_gamma={self.lr_gamma} must lie in (0, 1]")
+        require(0.0 <= self.lr_anneal_fraction <= 1.0,
+                f"optim.lr_anneal_fraction={self.lr_anneal_fraction} must lie in [0, 1]")
         if self.critic_lr is not None:
             require(self.critic_lr > 0, f"optim.critic_lr={self.critic_lr} must be > 0")
         require(0.0 <= self.ema_decay < 1.0, f"optim.ema_decay={self.ema_decay} must lie in [0, 1)")
 
-    def generator_lr(self, epoch: int) -> float:
+    def generator_lr(self, epoch: int, max_epochs: int | None = None) -> float:
         """The generator's rate in `epoch` (0-based): `lr_initial` for `lr_initial_epochs`
-        epochs, then `lr · lr_gamma^(epochs since)`. Exponential decay needs no epoch count,
-        so it suits wall-clock-capped runs."""
-        if epoch < self.lr_initial_epochs:
-            return self.lr_initial
-        return self.lr * self.lr_gamma ** (epoch - self.lr_initial_epochs)
+        epochs, then `lr · lr_gamma^(epochs since)`. Over the last K = round(lr_anneal_fraction
+        · max_epochs) epochs of the budget that rate is scaled by (epochs left) / (K + 1): at a
+        constant rate a fine-tune's weights keep moving away from where it started (the
+        generalisation fine-tune's validation error rose 0.054 -> 0.090 voxel over 8 epochs;
+        0.054 -> 0.079 with the falling rate). No budget (None or -1, a run capped only by
+        the clock) means no tail."""
+        rate = (self.lr_initial if epoch < self.lr_initial_epochs
+                else self.lr * self.lr_gamma ** (epoch - self.lr_initial_epochs))
+        if max_epochs is None or max_epochs <= 0:
+            return rate
+        anneal_epochs = round(self.lr_anneal_fraction * max_epochs)
+        epochs_left = max_epochs - epoch
+        if anneal_epochs and epochs_left <= anneal_epochs:
+            rate *= max(epochs_left, 1) / (anneal_epochs + 1)
+        return rate
 
     def ema_decay_at(self, updates: int) -> float:
         """The average's decay after `updates` generator steps: `ema_decay`, held lower at the
