@@ -4,7 +4,6 @@ linear critic, β = 1 removes the adversarial gradient."""
 from __future__ import annotations
 
 import math
-
 from dataclasses import replace
 
 import pytest
