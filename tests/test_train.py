@@ -240,9 +240,9 @@ def test_the_lazy_gradient_penalty_comes_every_nth_update_n_times_as_heavy():
                        dict(cfg.optim), condition_dim=2)
         module.manual_backward = lambda loss: loss.backward()  # no Trainer here
         opt = torch.optim.SGD(module.critic.parameters(), lr=0.0)  # weights stay: same scores
-        fake = module._fake_channels(module.generator(batch["input"], batch["condition"]))
+        pair = module._critic_pair(batch, module.generator(batch["input"], batch["condition"]))
         torch.manual_seed(2)  # the penalty's interpolation draws
-        logs = [module._critic_step(batch, opt, fake.detach()) for _ in range(n)]
+        logs = [module._critic_step(opt, pair) for _ in range(n)]
         assert int(module.critic_updates) == n and "critic_updates" in module.state_dict()
         return logs
 

@@ -160,3 +160,36 @@ def test_a_critic_on_the_pooled_grid_scores_and_penalises_like_one_on_the_pooled
     torch.testing.assert_close(blocks, blocks[:, :, :, :1, :, :1, :, :1].expand_as(blocks))
     with pytest.raises(ConfigError, match="input_pool"):
         critic_spec(resolution=16, input_pool=3)
+
+
+@pytest.mark.parametrize("mode", ["sample", "voxel"])
+def test_the_penalty_on_the_pooled_pair_is_the_full_resolution_outputs_penalty(mode):
+    """With the critic at 32³ of a 64³ output (here 8³ of 16³), the step mixes and penalises
+    the pooled pair and scales the gradient norm by 2^(-3/2): the same penalty (to float
+    rounding) as mixing the full-resolution outputs and differentiating through the pooling,
+    for one weight per sample; a per-voxel mix is made at full resolution."""
+    from defonet.models.icgan import IcGAN
+    from defonet.models.losses import gradient_penalty
+
+    cfg = compose("train", ["loss=icgan"])
+    model_cfg = tiny_model_cfg()
+    model_cfg["critic"]["input_pool"] = 2
+    torch.manual_seed(0)
+    module = IcGAN(model_cfg, {**dict(cfg.loss), "gp_interpolation": mode}, dict(cfg.optim),
+                   condition_dim=CONDITION_DIM)
+    batch = _batch()
+    pair = module._critic_pair(batch, module.generator(batch["input"], batch["condition"]))
+    assert pair.real.shape == pair.fake.shape == (2, 2, 8, 8, 8)
+    torch.manual_seed(3)
+    gp, norm = module._penalty(pair, 10.0)
+    real, fake = pair.full_resolution()
+    assert real.shape == (2, 2, 16, 16, 16)
+    torch.manual_seed(3)
+    full_gp, full_norm = gradient_penalty(
+        lambda output: module._score(pair.input, module.critic.pool(output), pair.condition),
+        real, fake, 10.0, mode)
+    torch.testing.assert_close(norm, full_norm, rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(gp, full_gp, rtol=1e-5, atol=1e-6)
+    assert float(norm) > 0
+    # without the norm's scale it would be 2^(3/2) times larger: the test can tell
+    assert abs(float(norm) * 2**1.5 - float(full_norm)) > 0.5 * float(full_norm)

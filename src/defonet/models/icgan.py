@@ -21,7 +21,8 @@ undeformed body: `val/deflection_error_vox` is the monitored metric.
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 import lightning as L
 import torch
@@ -46,6 +47,20 @@ def iou(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     inter = (p & t).sum(1).float()
     union = (p | t).sum(1).float()
     return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+
+
+@dataclass(frozen=True)
+class CriticPair:
+    """A step's critic inputs at the critic's scored resolution (`model.critic.input_pool`),
+    pooled once for all its passes: the partial input (B, 1, r, r, r), the real and the
+    generated (detached) output channels (B, C, r, r, r), the condition (B, D), and a function
+    giving the two outputs at full resolution, for a per-voxel penalty mix under pooling."""
+
+    input: torch.Tensor
+    real: torch.Tensor
+    fake: torch.Tensor
+    condition: torch.Tensor
+    full_resolution: Callable[[], tuple[torch.Tensor, torch.Tensor]]
 
 
 class IcGAN(L.LightningModule):
@@ -111,32 +126,37 @@ class IcGAN(L.LightningModule):
             return grid
         return grid.contiguous(memory_format=self.memory_format)
 
-    def _fake_channels(self, out: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    def _fake_channels(self, out: Mapping[str, torch.Tensor]) -> list[torch.Tensor]:
         channels = [torch.sigmoid(out["logits"])]
         if self.tsdf_head:
             channels.append(out["tsdf"] / self.truncation)
-        return torch.stack(channels, dim=1)
+        return channels
 
-    def _real_channels(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    def _real_channels(self, batch: Mapping[str, torch.Tensor]) -> list[torch.Tensor]:
         channels = [batch["target_fraction"]]
         if self.tsdf_head:
             channels.append(batch["target_tsdf"] / self.truncation)
-        return torch.stack(channels, dim=1)
+        return channels
 
-    def _score(self, x: torch.Tensor, output: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        # Pooled (model.critic.input_pool) before the layout change: 8x less to convert, and
-        # avg_pool3d runs ~1.6x faster on the contiguous grid.
-        pair = self.critic.pool(torch.cat([x.unsqueeze(1), output], dim=1))
-        return self.critic(self._laid_out(pair), c)
+    def _scored(self, channels: list[torch.Tensor]) -> torch.Tensor:
+        """(B, R, R, R) grids as one (B, C, r, r, r) critic input at its scored resolution:
+        each pooled on its own (`model.critic.input_pool`) and stacked after, so no
+        full-resolution stack is written or read (at 64³ those copies, the pooling of the
+        stack and its backward were a third of an IcGAN step on CPU)."""
+        return torch.cat([self.critic.pool(grid.unsqueeze(1)) for grid in channels], dim=1)
 
-    def _gan_scale(self, fake: torch.Tensor) -> float:
+    def _score(self, x_scored: torch.Tensor, output: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """The critic on the pair: the input and the output both at the scored resolution."""
+        return self.critic(self._laid_out(torch.cat([x_scored, output], dim=1)), c)
+
+    def _gan_scale(self, channels: list[torch.Tensor]) -> float:
         """Keep β meaning the same at every resolution: L_AE is a *mean* over N output values
         (per-value gradient ~1/N) while the gradient-penalised critic is 1-Lipschitz over the
         whole grid (per-value gradient ~1/√N). Without 1/√N the adversarial term outweighs
         L_AE ~√N-fold (20× at 64³) and the occupancy collapses to empty early in training."""
         if not self.loss.gan_normalise:
             return 1.0
-        return float(fake[0].numel()) ** -0.5
+        return float(sum(grid[0].numel() for grid in channels)) ** -0.5
 
     def _ae_terms(self, out, batch) -> dict[str, torch.Tensor]:
         # fp32 under bf16 autocast too: a mean over 262,144 voxels of log-probabilities
@@ -233,21 +253,33 @@ class IcGAN(L.LightningModule):
         self.log("train/lr", lr, on_step=False, on_epoch=True, sync_dist=True)
         self.log("train/critic_lr", self.critic_lr(lr), on_step=False, on_epoch=True, sync_dist=True)
 
-    def _critic_step(self, batch, opt_d, fake: torch.Tensor) -> dict[str, torch.Tensor]:
-        x, c = batch["input"], batch["condition"]
-        real = self._real_channels(batch)
-        d_real = self._score(x, real, c)
-        d_fake = self._score(x, fake, c)
+    def _critic_pair(self, batch, out) -> CriticPair:
+        """What every critic pass of a step reads, pooled once (`CriticPair`)."""
+        detached = {k: v.detach() for k, v in out.items()}
+
+        def full_resolution():
+            return (torch.stack(self._real_channels(batch), dim=1),
+                    torch.stack(self._fake_channels(detached), dim=1))
+
+        return CriticPair(self.critic.pool(batch["input"].unsqueeze(1)),
+                          self._scored(self._real_channels(batch)),
+                          self._scored(self._fake_channels(detached)), batch["condition"],
+                          full_resolution)
+
+    def _critic_step(self, opt_d, pair: CriticPair) -> dict[str, torch.Tensor]:
+        """One critic update on the pair at its scored resolution."""
+        # real and fake as one batch: one pass of each layer instead of two (the critic has
+        # no batch statistics, so each sample's score is the same either way)
+        d_real, d_fake = self._score(pair.input.repeat(2, 1, 1, 1, 1),
+                                     torch.cat([pair.real, pair.fake]),
+                                     pair.condition.repeat(2, 1)).chunk(2)
         loss_d = critic_loss(d_real, d_fake)
         logs = {"wasserstein": (d_real - d_fake).mean()}
         # Lazy regularisation: the penalty (its double backward is ~60 % of a critic update on
         # CPU) every `gp_every`-th update, weighted `gp_every` × so its average pull is the same.
         every = self.loss.gp_every
         if int(self.critic_updates) % every == 0:
-            gp, logs["gp_grad_norm"] = gradient_penalty(
-                lambda output: self._score(x, output, c), real, fake,
-                self.loss.gp_lambda * every, self.loss.gp_interpolation,
-            )
+            gp, logs["gp_grad_norm"] = self._penalty(pair, self.loss.gp_lambda * every)
             loss_d = loss_d + gp
             logs["gp"] = gp / every
         opt_d.zero_grad()
@@ -255,6 +287,23 @@ class IcGAN(L.LightningModule):
         opt_d.step()
         self.critic_updates += 1
         return {"loss_d": loss_d, **logs}
+
+    def _penalty(self, pair: CriticPair, lam: float):
+        """The gradient penalty on the critic's gradient w.r.t. the full-resolution output.
+        Average pooling by k is linear, so a per-sample mix of the pooled pair is the pooled
+        mix, and it spreads each pooled gradient evenly over k³ voxels: the full-resolution
+        norm is the pooled one times k^(-3/2). A per-voxel mix does not commute with the
+        pooling; it is made at full resolution and pooled."""
+        pool = self.critic.spec.input_pool
+        mode = self.loss.gp_interpolation
+        if pool == 1 or mode == "sample":
+            return gradient_penalty(
+                lambda output: self._score(pair.input, output, pair.condition),
+                pair.real, pair.fake, lam, mode, norm_scale=float(pool) ** -1.5)
+        real, fake = pair.full_resolution()
+        return gradient_penalty(
+            lambda output: self._score(pair.input, self.critic.pool(output), pair.condition),
+            real, fake, lam, mode)
 
     def training_step(self, batch, batch_idx):
         opt_g, opt_d = self.optimizers()
@@ -265,10 +314,10 @@ class IcGAN(L.LightningModule):
         # values (it cost ~12 % of an IcGAN step on CPU).
         out = self.generator(self._laid_out(x.unsqueeze(1)), c)
         if self.adversarial:
-            fake = self._fake_channels({k: v.detach() for k, v in out.items()})
+            pair = self._critic_pair(batch, out)
             self.critic.requires_grad_(True)
             for _ in range(self.loss.critic_steps):
-                logs.update(self._critic_step(batch, opt_d, fake))
+                logs.update(self._critic_step(opt_d, pair))
             # The generator step must not leave gradients in (or spend time on) the critic.
             self.critic.requires_grad_(False)
         terms = self._ae_terms(out, batch)
@@ -276,8 +325,9 @@ class IcGAN(L.LightningModule):
             terms.update(self._distill_terms(out, x, c, terms["loss_ae"]))
         fake_scores = None
         if self.adversarial:
-            fake = self._fake_channels(out)
-            fake_scores = self._score(x, fake, c) * self._gan_scale(fake)
+            channels = self._fake_channels(out)
+            fake_scores = (self._score(pair.input, self._scored(channels), c)
+                           * self._gan_scale(channels))
         loss_g = generator_total(terms["loss_ae"], fake_scores, self.beta)
         opt_g.zero_grad()
         self.manual_backward(loss_g)

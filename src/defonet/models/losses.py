@@ -68,16 +68,19 @@ def gradient_penalty(
     lam: float,
     mode: str = "sample",
     generator: torch.Generator | None = None,
+    norm_scale: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """λ · mean((‖∂D/∂x̂‖₂ − 1)²) and the mean gradient norm, for a critic D of the output.
 
     `critic` maps outputs (B, ...) to scores (B,); the partial input and the condition it also
     sees are held fixed by the caller, so the gradient is taken w.r.t. the output only.
+    `norm_scale` turns the norm w.r.t. the `real`/`fake` given into the norm the penalty is
+    about: k^(-3/2) when they are the full-resolution outputs average-pooled by k.
     """
     mixed = interpolate(real.detach(), fake.detach(), mode, generator).requires_grad_(True)
     scores = critic(mixed)
     (grad,) = torch.autograd.grad(scores.sum(), mixed, create_graph=True)
-    norm = grad.flatten(1).norm(2, dim=1)
+    norm = grad.flatten(1).norm(2, dim=1) * norm_scale
     return lam * ((norm - 1.0) ** 2).mean(), norm.mean().detach()
 
 
