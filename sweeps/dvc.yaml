@@ -6,12 +6,14 @@
 # so they live outside the default target (run `dvc repro` first: they read its models):
 #   dvc repro sweeps/dvc.yaml
 # The seed sets train each experiment at the pipeline's budgets, read from its params.yaml.
+# Every stage runs its study with sweep.resume=restart: a study its trials trained with other
+# code or data is begun again (a stage rerun never reports stale trials); a killed stage resumes.
 vars:
   - ../params.yaml:autoencoders,experiments
 stages:
   ablation_condition_layer:
     wdir: ..
-    cmd: python src/sweep.py sweep=condition_layer_ablation
+    cmd: python src/sweep.py sweep=condition_layer_ablation sweep.resume=restart
     deps:
       - src/sweep.py
       - src/defonet/sweeps
@@ -38,7 +40,7 @@ stages:
   # the pipeline's 8-epoch fine-tune (equal epochs, not equal time: beta = 1 has no critic).
   ablation_beta:
     wdir: ..
-    cmd: python src/sweep.py sweep=beta_ablation
+    cmd: python src/sweep.py sweep=beta_ablation sweep.resume=restart
     deps:
       - src/sweep.py
       - src/defonet/sweeps
@@ -67,7 +69,7 @@ stages:
   # channels (and 8 at 16³) × 5 seeds on the bridge, 6 epochs each (equal epochs).
   ablation_width:
     wdir: ..
-    cmd: python src/sweep.py sweep=width_ablation
+    cmd: python src/sweep.py sweep=width_ablation sweep.resume=restart
     deps:
       - src/sweep.py
       - src/defonet/sweeps
@@ -94,7 +96,7 @@ stages:
   # a dependency) at two weights × the same 5 seeds and 6 epochs.
   ablation_distill:
     wdir: ..
-    cmd: python src/sweep.py sweep=distill_ablation
+    cmd: python src/sweep.py sweep=distill_ablation sweep.resume=restart
     deps:
       - src/sweep.py
       - src/defonet/sweeps
@@ -135,7 +137,7 @@ stages:
     do:
       wdir: ..
       cmd: >-
-        python src/sweep.py sweep=seeds sweep.experiment=${key}
+        python src/sweep.py sweep=seeds sweep.experiment=${key} sweep.resume=restart
         "sweep.chain.autoencoder=['loss=autoencoder','trainer.max_epochs=${item.autoencoder_epochs}']"
         "sweep.chain.icgan=['loss=icgan','optim=finetune','trainer.max_epochs=${item.icgan_epochs}']"
       deps:

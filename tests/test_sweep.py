@@ -386,6 +386,53 @@ def test_a_timeout_alone_bounds_the_sweep(stores):
     assert result.ran_here == [0] and result.n_complete == 1
 
 
+def test_a_study_trained_by_other_code_is_refused_or_begun_again_never_reused(stores,
+                                                                             monkeypatch):
+    """The trials of a finished study were trained by code (or on data) that has since
+    changed: `resume: check` refuses to report them as this sweep's, `restart` (the DVC
+    stages') deletes them and trains every trial again, and the unchanged rerun of a
+    restarted study resumes it as usual."""
+    from defonet.sweeps import runner
+
+    spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=2))
+    assert run_sweep(spec).ran_here == [0, 1]
+    assert run_sweep(spec).ran_here == []  # the same code and data: the study is done
+    inputs = runner.trial_inputs
+
+    def edited(probe):
+        return {**inputs(probe), "code_sha256": "0" * 64}
+
+    monkeypatch.setattr(runner, "trial_inputs", edited)
+    with pytest.raises(ConfigError, match="started with another inputs.*sweep.resume=restart"):
+        run_sweep(spec)
+    restart, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=2, resume="restart"))
+    again = run_sweep(restart)
+    assert again.ran_here == [0, 1]  # trained afresh, not read back
+    study = optuna.load_study(study_name="tiny", storage=stores["storage"])
+    assert len(study.trials) == 2
+    assert study.user_attrs["defonet.signature"]["inputs"]["code_sha256"] == "0" * 64
+    assert run_sweep(restart).ran_here == []
+
+
+def test_the_inputs_a_study_records_are_the_package_sources_and_the_dataset_manifest(tmp_path):
+    from omegaconf import OmegaConf
+
+    from defonet.sweeps.runner import trial_inputs
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "manifest.json").write_text('{"a": 1}')
+    probe = OmegaConf.create({"data": {"path": str(data)}})
+    first = trial_inputs(probe)
+    assert first == trial_inputs(probe) and len(first["code_sha256"]) == 64
+    (data / "manifest.json").write_text('{"a": 2}')
+    second = trial_inputs(probe)
+    assert second["code_sha256"] == first["code_sha256"]
+    assert second["dataset_sha256"] != first["dataset_sha256"]
+    assert trial_inputs(OmegaConf.create({"data": {"path": str(tmp_path / "none")}}))[
+        "dataset_sha256"] is None
+
+
 def test_a_sweep_with_another_search_space_refuses_to_join_the_study(stores):
     spec, _ = sweep_from_overrides(sweep_overrides(stores, n_trials=1))
     run_sweep(spec)

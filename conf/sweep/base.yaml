@@ -31,8 +31,9 @@ evaluate_fn: defonet.sweeps.testeval:evaluate_test_split
 heartbeat_interval_s: 30              # Optuna heartbeat: a dead worker's trial fails after
 grace_period_s: 120                   #   grace_period_s and is retried with the same params
 max_retry: 2
-resume: check                         # check: refuse to join a study whose search space or
-                                      #   trial config differs; force: join it anyway
+resume: check                         # check: refuse to join a study whose search space,
+                                      #   trial config, code or dataset differs; force: join it
+                                      #   anyway; restart: delete it and begin again (DVC stages)
 params: {}
 # Trainings a trial runs in turn, each after the first fine-tuned from the one before
 # (init_from its generator.pt), e.g. the pipeline's autoencoder then its IcGAN; each link trains

@@ -297,41 +297,81 @@ def make_pruner(spec: SweepSpec):
 SIGNATURE_ATTR = "defonet.signature"
 
 
-def study_signature(spec: SweepSpec) -> dict:
-    """What makes two sweeps the same study: the search space and what every trial composes."""
+def trial_inputs(probe: DictConfig) -> dict:
+    """What a trial's result depends on besides its config: the code that trains it (a digest
+    of the `defonet` package's Python sources, path and bytes in sorted order) and the dataset
+    (its manifest's digest, which names every shard's checksum). A study whose trials were
+    trained by other code or on another dataset is not the one this sweep would run."""
+    import hashlib
+
+    import defonet
+    from defonet.data.dataset import MANIFEST
+
+    package = Path(defonet.__file__).resolve().parent
+    code = hashlib.sha256()
+    for source in sorted(package.rglob("*.py")):
+        code.update(source.relative_to(package).as_posix().encode() + b"\0")
+        code.update(source.read_bytes())
+    data_path = OmegaConf.select(probe, "data.path")
+    manifest = Path(str(data_path)) / MANIFEST if data_path else None
+    dataset = (hashlib.sha256(manifest.read_bytes()).hexdigest()
+               if manifest is not None and manifest.is_file() else None)
+    return {"code_sha256": code.hexdigest(), "dataset_sha256": dataset}
+
+
+def study_signature(spec: SweepSpec, inputs: Mapping) -> dict:
+    """What makes two sweeps the same study: the search space, what every trial composes, and
+    the code and data it trains on (`trial_inputs`)."""
     return {"params": [dataclasses.asdict(p) for p in spec.params],
             "experiment": spec.experiment, "train_config": spec.train_config,
             "train_overrides": list(spec.train_overrides), "metric": spec.metric,
-            "direction": spec.direction,
+            "direction": spec.direction, "inputs": dict(inputs),
             # only a chained study records its chain: an older study's signature still matches
             **({"chain": [[link, list(o)] for link, o in spec.chain]} if spec.chain else {})}
 
 
-def _check_signature(study, spec: SweepSpec) -> None:
+def _changed_signature(study, wanted: dict) -> list[str]:
+    """The signature keys in which the stored study differs (none for a study from before
+    signatures)."""
     recorded = study.user_attrs.get(SIGNATURE_ATTR)
-    wanted = json.loads(json.dumps(study_signature(spec)))  # as stored: tuples become lists
-    if recorded is None or recorded == wanted or spec.resume == "force":
-        return  # a study from before signatures, the same sweep, or joined on purpose
-    changed = sorted(k for k in set(recorded) | set(wanted) if recorded.get(k) != wanted.get(k))
-    raise ConfigError(
-        f"study {spec.study_name!r} was started with another {' and '.join(changed)}: its trials "
-        f"would not be comparable; use a new sweep.study_name, or sweep.resume=force to join it")
+    wanted = json.loads(json.dumps(wanted))  # as stored: tuples become lists
+    if recorded is None or recorded == wanted:
+        return []
+    return sorted(k for k in set(recorded) | set(wanted) if recorded.get(k) != wanted.get(k))
 
 
-def open_study(spec: SweepSpec, storage, sampler, pruner):
+def open_study(spec: SweepSpec, storage, sampler, pruner, inputs: Mapping):
     """(study, created_here). Exactly one of several racing workers creates the study; the
-    others join it only if it is the same sweep (`study_signature`)."""
+    others join it only if it is the same sweep (`study_signature`). A study of another sweep
+    is refused (`sweep.resume: check`), joined (`force`), or deleted and begun again
+    (`restart`: what a DVC stage does, so that a stage rerun for changed code or data trains
+    afresh, and a stage killed half-way resumes its own study)."""
     import optuna
 
-    try:
+    signature = study_signature(spec, inputs)
+
+    def create():
         study = optuna.create_study(storage=storage, study_name=spec.study_name, sampler=sampler,
                                     pruner=pruner, direction=spec.direction, load_if_exists=False)
-        study.set_user_attr(SIGNATURE_ATTR, study_signature(spec))
-        return study, True
+        study.set_user_attr(SIGNATURE_ATTR, signature)
+        return study
+
+    try:
+        return create(), True
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler,
                                   pruner=pruner)
-        _check_signature(study, spec)
+    changed = _changed_signature(study, signature)
+    if changed and spec.resume == "restart":
+        print(f"sweep {spec.study_name}: its {len(study.trials)} trial(s) were run with another "
+              f"{' and '.join(changed)}: deleted, the study begins again", file=sys.stderr)
+        optuna.delete_study(study_name=spec.study_name, storage=storage)
+        return create(), True
+    if changed and spec.resume != "force":
+        raise ConfigError(
+            f"study {spec.study_name!r} was started with another {' and '.join(changed)}: its "
+            f"trials would not be comparable; use a new sweep.study_name, sweep.resume=restart "
+            f"to begin it again, or sweep.resume=force to join it")
     wanted = optuna.study.StudyDirection.MINIMIZE if spec.direction == "minimize" \
         else optuna.study.StudyDirection.MAXIMIZE
     if study.direction != wanted:
@@ -482,7 +522,8 @@ def run_sweep(spec: SweepSpec, *, worker: int = 0, train_fn: Callable | None = N
     client = tracking.client_for(tracking_uri)
     experiment_id = tracking.experiment_id_for(client, experiment_name, tracking_uri)
 
-    study, created = open_study(spec, storage, make_sampler(spec, choices, spec.seed), make_pruner(spec))
+    study, created = open_study(spec, storage, make_sampler(spec, choices, spec.seed),
+                                make_pruner(spec), trial_inputs(probe))
     study.sampler = make_sampler(spec, choices, sampler_seed(spec, worker, study))
     parent_id = ensure_parent_run(spec, study, created, client, experiment_id,
                                   _parent_params(spec, choices, n_trials))

@@ -24,7 +24,7 @@ PRUNERS = ("median", "none")
 CRITIC_LAYERS = "critic_layers"
 
 
-RESUME_MODES = ("check", "force")
+RESUME_MODES = ("check", "force", "restart")
 
 #: `report.group_by: chain` groups a chained sweep's trainings by their link (`sweep.chain`).
 CHAIN_GROUP = "chain"
