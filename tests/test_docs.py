@@ -96,9 +96,11 @@ def test_benchmarks_page_is_what_the_committed_json_renders():
     page = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(page)
     bench = json.loads((REPO / "reports/benchmark.json").read_text())
-    text = page.render(bench, json.loads((REPO / "reports/bench_scale.json").read_text()))
+    train = json.loads((REPO / "reports/bench_train.json").read_text())
+    text = page.render(bench, json.loads((REPO / "reports/bench_scale.json").read_text()), train)
     assert (REPO / "docs/benchmarks.md").read_text(encoding="utf-8") == text
     assert bench["machine"] in text and "## Prediction latency vs FEM" in text
+    assert train["machine"] in text and "## Training step: old vs new" in text
     assert "### FEM (physics.fem.solve) for the same scenes" in text  # headings demoted
 
 
