@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+import yaml
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
@@ -20,6 +21,8 @@ from defonet.errors import ConfigError, UserError
 from defonet.sweeps import run_sweep, sweep_from_overrides
 from defonet.training import lightning_checkpoints
 from sweep_support import FAKE_TRAIN_FN, fake_error, fresh_tracking_uri, write_fake_conf
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -314,7 +317,10 @@ def test_the_width_ablation_trains_each_width_it_names_at_equal_epochs():
     params = {p.name: p for p in spec.params}
     assert set(params) == {"channels", "seed"} and params["seed"].choices == (0, 1, 2, 3, 4)
     assert spec.sampler == "grid" and spec.pruner.kind == "none" and spec.test_metrics
-    assert "trainer.max_epochs=6" in spec.train_overrides
+    # converged models: the bridge autoencoder's budget in the pipeline (params.yaml)
+    budget = yaml.safe_load((ROOT / "params.yaml").read_text())["autoencoders"]["bridge_ae"]
+    assert f"trainer.max_epochs={budget['max_epochs']}" in spec.train_overrides
+    assert "loss=autoencoder" in spec.train_overrides
     assert "trainer.max_time=null" in spec.train_overrides
     widths = []
     for choice in params["channels"].choices:
@@ -343,6 +349,7 @@ def test_the_distillation_ablation_trains_the_narrow_student_from_the_pipeline_m
     assert list(cfg.model.generator.channels) == named_widths(narrow)
     assert cfg.distill.teacher == "models/bridge/generator.pt" and cfg.distill.weight == 4.0
     assert cfg.trainer.max_epochs == compose_train(width, []).trainer.max_epochs
+    assert cfg.loss.name == compose_train(width, []).loss.name
     assert cfg.trainer.max_time is None
 
 

@@ -1,9 +1,9 @@
 # How narrow the full-resolution levels may be (for the ≤ 10 ms fp32 goal on AVX2 CPUs). The first
 # encoder level's width is also the 32³ decoder level's and the 64³ head's input, the levels
 # that take most of a CPU prediction (docs/architecture.md). The slim widths against narrower
-# first levels × 5 seeds on the bridge, the IcGAN defaults otherwise, equal epochs (no
-# wall-clock cap: a narrower model would get more epochs and the comparison would measure
-# speed), no pruning. The aggregate (mean ± std over seeds, and a bootstrap interval over
+# first levels × 5 seeds on the bridge, each an autoencoder at equal epochs (no wall-clock
+# cap: a narrower model would get more epochs and the comparison would measure speed), no
+# pruning. The aggregate (mean ± std over seeds, and a bootstrap interval over
 # seeds × test samples for each comparison with the winner) goes to
 # reports/ablation_width.{json,md,png} and onto the study's parent MLflow run.
 defaults:
@@ -17,9 +17,10 @@ n_trials: null                        # null: the whole grid (widths × seeds)
 pruner:
   kind: none
 test_metrics: true                    # evaluate each trial's generator.pt on the test split
-# The CPU profile, 6 epochs each (what the pipeline's 2.5-minute cap reaches): 10 trainings in
-# 21 min on a 2-core AVX2 EPYC.
-train_overrides: ["profile=cpu", "trainer.max_epochs=6", "trainer.max_time=null"]
+# Each width trained to the bridge autoencoder's budget (params.yaml: 24 epochs, where it
+# reaches its plateau), so the comparison is between converged models, not early curves.
+train_overrides: ["profile=cpu", "loss=autoencoder", "trainer.max_epochs=24",
+                  "trainer.max_time=null"]
 params:
   channels:
     type: categorical
