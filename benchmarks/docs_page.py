@@ -42,7 +42,8 @@ What the tables decide in the code:
   Runtime and OpenVINO rows are checked for agreement (`tests/test_inference_engines.py`)
   and there is no `--backend` option while none of them is faster.
 - Narrower or cheaper networks (the 4/8 first levels, head kernel 2) are faster but less
-  accurate over seeds ([`reports/ablation_width.md`](../reports/ablation_width.md),
+  accurate when trained to their plateau, and distilling the narrow one from the IcGAN does
+  not close the gap ([`reports/ablation_width.md`](../reports/ablation_width.md),
   [`reports/ablation_distill.md`](../reports/ablation_distill.md)), so slim stays the default.
 - The FEM's cost per sample and how it spreads over Dask workers are in the scale section;
   [`docs/scaling.md`](scaling.md) says which engine to use at which size.
