@@ -11,7 +11,10 @@ pipeline), with the slim model of the CPU profile. The variants take turns, a fe
 per round, so each sees the same share of a busy machine; a step is the wall time from one
 batch's end to the next (data loading included), and the table gives the best round's median.
 FLOPs are counted with torch's FlopCounterMode over `gp_every` steps (so the lazy gradient
-penalty's share is averaged in). Writes reports/bench_train.{md,json}. A benchmark, never a test.
+penalty's share is averaged in). Then the current step of each loss runs a few more steps with
+its phases timed (generator forward, critic passes, gradient penalty, backward, optimiser,
+EMA, logging, data loading; each phase's own time, nested phases taken out), so the table says
+where a step's time goes. Writes reports/bench_train.{md,json}. A benchmark, never a test.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import lightning as L
@@ -93,6 +97,124 @@ class StepTimes(Callback):
         self.times.append(now - self._last)
         self.cpu_times.append(cpu - self._last_cpu)
         self._last, self._last_cpu = now, cpu
+
+
+class PhaseClock:
+    """Wall seconds spent in each labelled phase, exclusive of the labelled phases it calls
+    (a critic forward inside the gradient penalty counts as critic forward, once)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = defaultdict(float)
+        self._stack: list[list] = []  # [label, seconds of nested phases]
+
+    def current(self) -> str | None:
+        return self._stack[-1][0] if self._stack else None
+
+    def wrap(self, label, fn):
+        """`fn` timed under `label` (a string, or a function of the enclosing label)."""
+        def timed(*args, **kwargs):
+            name = label(self.current()) if callable(label) else label
+            self._stack.append([name, 0.0])
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = time.perf_counter() - start
+                _, nested = self._stack.pop()
+                self.seconds[name] += elapsed - nested
+                if self._stack:
+                    self._stack[-1][1] += elapsed
+        return timed
+
+
+class _Patched:
+    """Attributes replaced for the duration of a `with` block, then restored."""
+
+    def __init__(self, replacements: list[tuple[object, str, object]]):
+        self.replacements = replacements
+        self.saved: list[tuple[object, str, object, bool]] = []
+
+    def __enter__(self):
+        for owner, name, value in self.replacements:
+            own = name in vars(owner)
+            self.saved.append((owner, name, vars(owner).get(name), own))
+            setattr(owner, name, value)
+        return self
+
+    def __exit__(self, *exc):
+        for owner, name, value, own in reversed(self.saved):
+            if own:
+                setattr(owner, name, value)
+            else:
+                delattr(owner, name)
+
+
+class PhaseTimes(Callback):
+    """Starts the clock after the first batch (the loader's start is not a step's) and keeps
+    the wall time of the steps after it."""
+
+    def __init__(self, clock: PhaseClock):
+        self.clock, self.steps, self.wall_s = clock, 0, 0.0
+        self._start = 0.0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        now = time.perf_counter()
+        if batch_idx == 0:
+            self.clock.seconds.clear()
+        else:
+            self.steps += 1
+            self.wall_s = now - self._start
+        if batch_idx == 0:
+            self._start = now
+
+
+#: The phases a step is split into: (label, what it covers).
+PHASES = (("data loading", "the loader's next batch (unpack, collate)"),
+          ("generator forward", "the generator's forward pass"),
+          ("losses", "the autoencoder terms (BCE, TSDF L1)"),
+          ("critic pair", "pooling what the critic scores (the pair once a step, the fake again)"),
+          ("critic forward", "every critic pass (its update, the penalty, the generator's score)"),
+          ("gradient penalty", "the penalty's gradient of the critic (create_graph)"),
+          ("critic backward", "the critic loss's backward, the penalty's double backward in it"),
+          ("generator backward", "the generator loss's backward (through the critic's score)"),
+          ("optimiser", "Adam steps of both networks"),
+          ("EMA", "the generator average's update"),
+          ("logging", "the step's logged values"),
+          ("rest", "Lightning's loop, zero_grad, the step's glue"))
+
+
+def phase_times(variant: Variant, steps: int) -> dict:
+    """Milliseconds per step in each phase of `variant`'s training step (PHASES)."""
+    from torch.utils.data import dataloader
+
+    clock = PhaseClock()
+    module = variant.module
+    backward = clock.wrap(lambda outer: "critic backward" if outer == "critic update"
+                          else "generator backward", module.manual_backward)
+    loader = dataloader._SingleProcessDataLoaderIter
+    patches = [(module.generator, "forward", clock.wrap("generator forward",
+                                                         module.generator.forward)),
+               (module.critic, "forward", clock.wrap("critic forward", module.critic.forward)),
+               (module, "_critic_pair", clock.wrap("critic pair", module._critic_pair)),
+               (module, "_scored", clock.wrap("critic pair", module._scored)),
+               (module, "_critic_step", clock.wrap("critic update", module._critic_step)),
+               (module, "_penalty", clock.wrap("gradient penalty", module._penalty)),
+               (module, "_ae_terms", clock.wrap("losses", module._ae_terms)),
+               (module, "manual_backward", backward),
+               (module, "_update_average", clock.wrap("EMA", module._update_average)),
+               (module, "_log_all", clock.wrap("logging", module._log_all)),
+               (torch.optim.Adam, "step", clock.wrap("optimiser", torch.optim.Adam.step)),
+               (loader, "_next_data", clock.wrap("data loading", loader._next_data))]
+    timer = PhaseTimes(clock)
+    with _Patched(patches):
+        variant.fit(steps + 1, timer)
+    per_step = {name: 1e3 * seconds / timer.steps for name, seconds in clock.seconds.items()}
+    # the critic update's own time (its loss, zero_grad) is not a phase: it stays in the rest
+    per_step.pop("critic update", None)
+    per_step["rest"] = 1e3 * timer.wall_s / timer.steps - sum(per_step.values())
+    return {"variant": variant.name, "steps": timer.steps,
+            "step_ms": 1e3 * timer.wall_s / timer.steps,
+            "phases_ms": {name: round(per_step.get(name, 0.0), 3) for name, _ in PHASES}}
 
 
 class Variant:
@@ -179,9 +301,32 @@ def report(results: dict) -> str:
                      f"{r['samples_per_s'] / old[r['loss']]['samples_per_s']:.2f}x | "
                      f"{1e3 * r['cpu_s_per_sample']:.0f} | "
                      f"{old[r['loss']]['cpu_s_per_sample'] / r['cpu_s_per_sample']:.2f}x |")
-    lines += ["", "Old: " + ", ".join(OLD) + ", the 64³ level by oneDNN in training.", "",
-              f"Whole benchmark: {results['seconds']:.0f} s.", ""]
+    lines += ["", "Old: " + ", ".join(OLD) + ", the 64³ level by oneDNN in training.", ""]
+    lines += phase_table(results.get("phases", []))
+    lines += [f"Whole benchmark: {results['seconds']:.0f} s.", ""]
     return "\n".join(lines)
+
+
+def phase_table(phases: list[dict]) -> list[str]:
+    """Where the current step's time goes, ms per step and share, one column pair per loss."""
+    if not phases:
+        return []
+    lines = ["## Where a step's time goes", "",
+             f"The current step, {phases[0]['steps']} steps each after the first, every phase "
+             "timed on the wall clock without the phases it calls (a critic pass inside the "
+             "penalty counts once, as a critic pass). A one-run figure on a busy machine: "
+             "read the shares, not the milliseconds.", "",
+             "| phase | what | " + " | ".join(f"{p['variant']} ms | share" for p in phases) + " |",
+             "|---|---|" + "---|---|" * len(phases)]
+    for name, what in PHASES:
+        cells = []
+        for p in phases:
+            ms = p["phases_ms"].get(name, 0.0)
+            cells.append(f"{ms:.1f} | {100 * ms / p['step_ms']:.0f} %" if ms else "– | –")
+        lines.append(f"| {name} | {what} | " + " | ".join(cells) + " |")
+    lines.append("| step | | " + " | ".join(f"{p['step_ms']:.1f} | 100 %" for p in phases)
+                 + " |")
+    return lines + [""]
 
 
 def main() -> int:
@@ -189,6 +334,8 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=4, help="timed steps per round")
+    parser.add_argument("--phase-steps", type=int, default=8,
+                        help="steps of each loss's current step timed phase by phase (0: none)")
     parser.add_argument("--loss", choices=LOSSES, nargs="*", default=list(LOSSES))
     parser.add_argument("--extra", action="append", default=[], metavar="OVERRIDES",
                         help="another new-step variant, with these space-separated overrides")
@@ -212,10 +359,12 @@ def main() -> int:
         for _ in range(args.rounds):
             for variant in variants:
                 variant.timed_round(args.steps)
+        phases = [phase_times(v, args.phase_steps) for v in variants
+                  if args.phase_steps and v.name in {f"new {loss}" for loss in args.loss}]
     results = {"machine": hardware.describe_cpu(), "torch": torch.__version__,
                "threads": torch.get_num_threads(), "load": load, "rounds": args.rounds,
                "steps": args.steps, "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "rows": [v.result() for v in variants],
+               "rows": [v.result() for v in variants], "phases": phases,
                "seconds": time.perf_counter() - started}
     text = report(results)
     args.out.parent.mkdir(parents=True, exist_ok=True)
