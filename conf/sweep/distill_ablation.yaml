@@ -1,6 +1,6 @@
 # Can a narrower student keep the default model's accuracy when it learns from it? The width
-# ablation's 4/8/32/64 network (21 % faster on a 2-core AVX2 EPYC, 0.067 voxel less accurate
-# trained alone) distilled from the pipeline's bridge IcGAN (`+distill=student`, conf/distill)
+# ablation's 4/8/32/64 network (21 % faster on a 2-core AVX2 EPYC, not as accurate trained
+# alone) distilled from the pipeline's bridge IcGAN (`+distill=student`, conf/distill)
 # at two weights of the teacher's term × the same 5 seeds and epochs (equal epochs, no cap,
 # no pruning), so its groups sit beside reports/ablation_width.md's. The aggregate goes to
 # reports/ablation_distill.{json,md,png} and onto the study's parent MLflow run.
