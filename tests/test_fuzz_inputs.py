@@ -345,6 +345,28 @@ def test_found_conditions_csv_rows_that_do_not_fit_the_header(tmp_path):
         read_conditions(latin)
 
 
+def test_found_yaml_keys_that_are_not_text(tmp_path):
+    """YAML reads `null:`, `1:` or `yes:` as None, an int or a bool; a camera file with one
+    crashed the unknown-key message (sorting None beside strings). Refused in one line, at any
+    depth, for cameras and maps alike."""
+    from defonet.geometry.camera import PinholeCamera
+    from defonet.planning.terrain import load_terrain
+
+    camera = "fx: 131.25\nposition_m: [0, 0, 1]\ntarget_m: [0, 0, 0]\n"
+    route = (ROOT / "conf" / "maps" / "paper_route.yaml").read_text()
+    cases = [("camera", camera + "null: 131.25\n", "None"),
+             ("camera", camera + "1: 2\n", "1"),
+             ("map", route + "yes: 3\n", "True"),
+             ("map", route.replace("  - name: wall\n", "  - name: wall\n    ~: 1\n", 1), "None")]
+    for number, (kind, text, key) in enumerate(cases):
+        path = tmp_path / f"{kind}{number}.yaml"
+        path.write_text(text)
+        read = PinholeCamera.from_yaml if kind == "camera" else load_terrain
+        with pytest.raises(UserError, match=f"key {key} is not a name") as caught:
+            read(path)
+        assert "\n" not in str(caught.value) and str(path) in str(caught.value)
+
+
 def test_found_a_map_that_claims_billions_of_cells(tmp_path):
     from defonet.planning.terrain import load_terrain
 

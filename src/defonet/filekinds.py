@@ -70,10 +70,33 @@ def load_user_yaml(path: str | Path, what: str):
         raise UserError(f"{what} not found: {path}")
     require_kind(path, ("text", "empty"), what, "YAML text")
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise UserError(f"{what} {path} is not valid UTF-8 YAML: "
                         f"{' '.join(str(exc).split())[:300]}") from None
+    key = _first_key_not_text(data)
+    if key is not None:
+        raise UserError(f"{what} {path}: key {key[0]!r} is not a name (YAML keys here are text)")
+    return data
+
+
+def _first_key_not_text(node) -> tuple | None:
+    """(key,) for the first mapping key anywhere in `node` that is not a string (YAML reads
+    `null:`, `1:` or `yes:` as None, an int or a bool), else None: readers name unknown keys
+    by sorting them, which mixed types break."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if not isinstance(key, str):
+                return (key,)
+            found = _first_key_not_text(value)
+            if found is not None:
+                return found
+    elif isinstance(node, list):
+        for item in node:
+            found = _first_key_not_text(item)
+            if found is not None:
+                return found
+    return None
 
 
 def require_kind(path: str | Path, allowed: tuple[str, ...], what: str, expected: str) -> str:
