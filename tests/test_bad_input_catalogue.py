@@ -255,6 +255,8 @@ CASES: list[Case] = [
          predict_with(depth="{fx}/photo.png"), r"photo\.png is a JPEG image"),
     Case("camera file that is a PNG image", "depth", "defonet",
          predict_with(camera="{fx}/image.png"), r"image\.png is a PNG image"),
+    Case("camera file with a null key", "depth", "defonet",
+         predict_with(camera="{fx}/camera_null_key.yaml"), r"key None is not a name"),
     Case("empty region of interest", "depth", "defonet",
          (*PREDICT_OK, "--roi", "5", "5", "5", "6", "6", "6"), r"roi|point|grid"),
     Case("inverted region of interest", "depth", "defonet",
@@ -523,6 +525,7 @@ def build_fixtures(fx: Path) -> None:
         (fx / "model16" / "generator.pt").read_bytes()[:1000])
 
     (fx / "camera.yaml").write_text(yaml.safe_dump(camera.to_dict()))
+    (fx / "camera_null_key.yaml").write_text(yaml.safe_dump(camera.to_dict()) + "null: 1.0\n")
     (fx / "earlier.md").write_text("# an earlier report\n")  # an output never overwritten
     shutil.copy(ROOT / "conf" / "maps" / "paper_route.yaml", fx / "map.yaml")
     huge = 1.797693134862316e307  # finite; over a 0.1 m cell it is infinite
