@@ -161,11 +161,10 @@ class PhaseTimes(Callback):
         now = time.perf_counter()
         if batch_idx == 0:
             self.clock.seconds.clear()
+            self._start = now
         else:
             self.steps += 1
             self.wall_s = now - self._start
-        if batch_idx == 0:
-            self._start = now
 
 
 #: The phases a step is split into: (label, what it covers).
